@@ -1,0 +1,131 @@
+"""Configuration of a HIL run: one validated pydantic model shared by the CLI, the run loop and the HTTP API.
+
+Limits on every field live here (not in handlers), so a bad value is rejected with the field's name wherever
+the configuration comes from.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from plant_emulator.dynamics import CartPoleParams
+
+PendulumControllerName = Literal["u3", "u4", "u5", "u6", "u7", "u8"]
+PresetName = Literal["s3.2", "s3.3"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BusConfig(_Strict):
+    """Which CAN bus to use, python-can style, and the drive's node id (arbitration ids derive from it)."""
+
+    interface: str = Field("virtual", min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_\-]+$")
+    channel: str = Field("fasmc-hil", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:\-]+$")
+    bitrate: int | None = Field(None, gt=0, le=8_000_000)
+    node_id: int = Field(1, ge=1, le=15, description="drive node id; frame ids are derived from it")
+
+
+class EncoderConfig(_Strict):
+    """Encoder resolutions: the emulator quantises to these counts and the controller converts back."""
+
+    pole_counts_per_rev: int = Field(4096, ge=16, le=1 << 20)
+    cart_counts_per_m: int = Field(10_000, ge=1, le=1_000_000)
+
+
+class RateEstimatorConfig(_Strict):
+    """How angle and cart rates are estimated from quantised positions (backward difference)."""
+
+    kind: Literal["filtered", "raw"] = "filtered"
+    time_constant_s: float = Field(0.002, gt=0.0, le=1.0, description="first-order low-pass time constant")
+
+
+class SafetyConfig(_Strict):
+    """The safety layer between controller and bus (see fasmc_hil/safety.py)."""
+
+    force_limit_n: float = Field(100.0, gt=0.0, le=10_000.0)
+    slew_limit_n_per_s: float = Field(200_000.0, gt=0.0, le=1e9)
+    constraint_delta_rad: float = Field(0.51, gt=0.0, lt=1.5707963267948966)
+    warning_fraction: float = Field(0.9, gt=0.0, lt=1.0, description="warning zone starts at this fraction of δ")
+    stale_feedback_periods: int = Field(5, ge=1, le=10_000)
+    cart_soft_limit_m: float | None = Field(None, gt=0.0, description="None: off (the cart drifts by design)")
+    fault_reaction: Literal["zero_force", "quick_stop_ramp"] = "zero_force"
+    quick_stop_ramp_n_per_s: float = Field(2_000.0, gt=0.0, le=1e9)
+
+
+DisturbanceKind = Literal["none", "step", "sine", "white"]
+
+
+class FaultInjectionConfig(_Strict):
+    """Faults and disturbances the emulator injects; everything is off by default."""
+
+    sensor_noise_rad: float = Field(0.0, ge=0.0, le=1.0, description="std of noise added to the pole angle")
+    disturbance: DisturbanceKind = "none"
+    disturbance_amplitude_n: float = Field(0.0, ge=0.0, le=10_000.0, description="force on the cart (step/sine)")
+    disturbance_frequency_hz: float = Field(1.0, gt=0.0, le=1_000.0)
+    disturbance_start_s: float = Field(0.0, ge=0.0)
+    pole_noise_std_rad_s2: float = Field(0.0, ge=0.0, le=1e4, description="white d(t) on ẋ2 (paper's noise run)")
+    frame_drop_probability: float = Field(0.0, ge=0.0, le=1.0)
+    extra_latency_s: float = Field(0.0, ge=0.0, le=1.0)
+    track_half_length_m: float | None = Field(None, gt=0.0, description="finite track with end stops")
+    seed: int = Field(0, ge=0)
+
+
+class EmulatorConfig(_Strict):
+    """The plant emulator (drive + cart-pole). Disabled means: attach to an existing bus."""
+
+    enabled: bool = True
+    plant: CartPoleParams = CartPoleParams()
+    internal_step_s: float = Field(1e-4, gt=0.0, le=1e-4)
+    drive_force_limit_n: float = Field(100.0, gt=0.0, le=10_000.0)
+    drive_watchdog_timeout_s: float = Field(0.05, gt=0.0, le=60.0)
+    faults: FaultInjectionConfig = FaultInjectionConfig()
+
+
+class ControllerConfig(_Strict):
+    """Which controller of the paper, with which parameter preset and overrides (names of the preset's fields)."""
+
+    name: PendulumControllerName = "u7"
+    preset: PresetName | None = Field(None, description="None: the paper's preset for this controller")
+    overrides: dict[str, float] = Field(default_factory=dict)
+
+
+class RunConfig(_Strict):
+    """A whole HIL run: controller, initial state, timing, bus, safety and emulator."""
+
+    controller: ControllerConfig = ControllerConfig()
+    x0: tuple[float, float] = Field((0.5, 0.8), description="initial (pole angle rad, rate rad/s)")
+    duration_s: float = Field(10.0, gt=0.0, le=3_600.0)
+    rate_hz: float = Field(1_000.0, ge=1.0, le=10_000.0)
+    bus: BusConfig = BusConfig()
+    encoder: EncoderConfig = EncoderConfig()
+    rate_estimator: RateEstimatorConfig = RateEstimatorConfig()
+    safety: SafetyConfig = SafetyConfig()
+    emulator: EmulatorConfig = EmulatorConfig()
+    armed: bool = Field(
+        False,
+        description="attach mode only: allow enabling a real drive. Runs with our own emulator are always "
+        "allowed to enable it; without armed=true an attached drive only ever receives disabled zero-force frames",
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> RunConfig:
+        if abs(self.x0[0]) >= self.safety.constraint_delta_rad:
+            raise ValueError(
+                f"x0[0] = {self.x0[0]} must lie inside the constraint |x1| < δ = {self.safety.constraint_delta_rad}"
+            )
+        if self.bus.interface == "virtual" and not self.emulator.enabled:
+            raise ValueError("emulator.enabled = false (attach) needs a real bus, not interface 'virtual'")
+        return self
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def may_enable_drive(self) -> bool:
+        """True when the enable bit may be set: our own emulator, or an attached drive explicitly armed."""
+        return self.emulator.enabled or self.armed

@@ -1,0 +1,194 @@
+"""Nonlinear cart-pole dynamics (spec §1.1, §1.2): pure functions, no I/O.
+
+State vector ``[phi, phi_dot, x, x_dot]``: pole angle from the upright (rad, positive when the pole leans
+towards -x, so a positive force increases phi_ddot), its rate, cart position (m, positive right) and cart
+velocity. Force ``F`` is the horizontal force on the cart in newtons.
+
+The kernels are written once, generic over scalars and arrays, and compiled with numba: the same function
+advances one state or a batch (one column per state component), and the simulator's jitted loops call them
+directly. ``NUMBA_DISABLE_JIT=1`` runs the identical code as plain Python.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from pydantic import BaseModel, ConfigDict, Field
+
+# Indices into the packed parameter vector used by the jitted kernels.
+P_CART_MASS, P_POLE_MASS, P_HALF_LENGTH, P_GRAVITY, P_CART_FRICTION, P_PIVOT_FRICTION = range(6)
+
+
+class CartPoleParams(BaseModel):
+    """Physical parameters of the single inverted pendulum on a cart (defaults: spec A13)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    cart_mass_kg: float = Field(1.0, gt=0.0, le=1e4, description="cart mass mc")
+    pole_mass_kg: float = Field(0.1, gt=0.0, le=1e4, description="pole mass m (uniform rod)")
+    pole_half_length_m: float = Field(0.5, gt=0.0, le=100.0, description="pivot to centre of mass, l")
+    gravity_m_s2: float = Field(9.8, gt=0.0, le=100.0)
+    cart_friction_n_s_m: float = Field(0.0, ge=0.0, description="viscous cart friction, force = -b ẋ")
+    pivot_friction_n_m_s: float = Field(0.0, ge=0.0, description="viscous pivot friction, torque = -b φ̇")
+
+    def as_array(self) -> np.ndarray:
+        """Pack into the float64 vector the jitted kernels take (order: the P_* indices)."""
+        return np.array(
+            [
+                self.cart_mass_kg,
+                self.pole_mass_kg,
+                self.pole_half_length_m,
+                self.gravity_m_s2,
+                self.cart_friction_n_s_m,
+                self.pivot_friction_n_m_s,
+            ],
+            dtype=np.float64,
+        )
+
+
+@njit(cache=True)
+def accelerations(phi, phi_dot, x_dot, force, p):  # type: ignore[no-untyped-def]
+    """(phi_ddot, x_ddot) from the Euler-Lagrange equations of spec §1.1, with optional viscous friction.
+
+    Solves  [M, -ml cos; -ml cos, 4/3 ml²] [ẍ, φ̈]ᵀ = [F - b_c ẋ - ml φ̇² sin, mgl sin - b_p φ̇]ᵀ.
+    Scalars or equally shaped arrays.
+    """
+    mc = p[P_CART_MASS]
+    m = p[P_POLE_MASS]
+    l = p[P_HALF_LENGTH]  # noqa: E741 - the spec's symbol
+    g = p[P_GRAVITY]
+    total_mass = mc + m
+    sin_phi = np.sin(phi)
+    cos_phi = np.cos(phi)
+    cart_rhs = force - p[P_CART_FRICTION] * x_dot - m * l * phi_dot * phi_dot * sin_phi
+    pole_rhs = m * g * l * sin_phi - p[P_PIVOT_FRICTION] * phi_dot
+    det = m * l * l * (4.0 / 3.0 * total_mass - m * cos_phi * cos_phi)
+    x_ddot = (4.0 / 3.0 * m * l * l * cart_rhs + m * l * cos_phi * pole_rhs) / det
+    phi_ddot = (total_mass * pole_rhs + m * l * cos_phi * cart_rhs) / det
+    return phi_ddot, x_ddot
+
+
+@njit(cache=True)
+def rk4_components(phi, phi_dot, x, x_dot, force, dt, p):  # type: ignore[no-untyped-def]
+    """One classical RK4 step of length dt (s) with the force held (zero-order hold); scalars or arrays."""
+    a1, b1 = accelerations(phi, phi_dot, x_dot, force, p)
+    h = 0.5 * dt
+    a2, b2 = accelerations(phi + h * phi_dot, phi_dot + h * a1, x_dot + h * b1, force, p)
+    a3, b3 = accelerations(
+        phi + h * (phi_dot + h * a1), phi_dot + h * a2, x_dot + h * b2, force, p
+    )
+    a4, b4 = accelerations(
+        phi + dt * (phi_dot + h * a2), phi_dot + dt * a3, x_dot + dt * b3, force, p
+    )
+    # Position increments: k_i(pos) = velocity at stage i.
+    d_phi = dt / 6.0 * (phi_dot + 2.0 * (phi_dot + h * a1) + 2.0 * (phi_dot + h * a2) + (phi_dot + dt * a3))
+    d_x = dt / 6.0 * (x_dot + 2.0 * (x_dot + h * b1) + 2.0 * (x_dot + h * b2) + (x_dot + dt * b3))
+    return (
+        phi + d_phi,
+        phi_dot + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
+        x + d_x,
+        x_dot + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
+    )
+
+
+@njit(cache=True)
+def integrate_held_force(state, force, dt, n_steps, p):  # type: ignore[no-untyped-def]
+    """Advance one state (4,) by n_steps RK4 steps of dt with a constant force; returns a new array."""
+    phi, phi_dot, x, x_dot = state[0], state[1], state[2], state[3]
+    for _ in range(n_steps):
+        phi, phi_dot, x, x_dot = rk4_components(phi, phi_dot, x, x_dot, force, dt, p)
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = phi, phi_dot, x, x_dot
+    return out
+
+
+@njit(cache=True)
+def angle_drift(x1, x2, p):  # type: ignore[no-untyped-def]
+    """m(x) of spec §1.2 (frictionless): the part of phi_ddot that does not depend on the force."""
+    total_mass = p[P_CART_MASS] + p[P_POLE_MASS]
+    m = p[P_POLE_MASS]
+    l = p[P_HALF_LENGTH]  # noqa: E741
+    cos1 = np.cos(x1)
+    sin1 = np.sin(x1)
+    denom = l * (4.0 / 3.0 - m * cos1 * cos1 / total_mass)
+    return (p[P_GRAVITY] * sin1 - m * l * x2 * x2 * cos1 * sin1 / total_mass) / denom
+
+
+@njit(cache=True)
+def input_gain(x1, p):  # type: ignore[no-untyped-def]
+    """n(x) of spec §1.2 (frictionless): d(phi_ddot)/dF."""
+    total_mass = p[P_CART_MASS] + p[P_POLE_MASS]
+    m = p[P_POLE_MASS]
+    cos1 = np.cos(x1)
+    return (cos1 / total_mass) / (p[P_HALF_LENGTH] * (4.0 / 3.0 - m * cos1 * cos1 / total_mass))
+
+
+def _columns(state: np.ndarray) -> tuple[np.ndarray, ...]:
+    state = np.asarray(state, dtype=np.float64)
+    if state.shape[-1] != 4 or state.ndim not in (1, 2):
+        raise ValueError(f"state must have shape (4,) or (N, 4), got {state.shape}")
+    return tuple(state[..., i] for i in range(4))
+
+
+def _force(force: float | np.ndarray, state: np.ndarray) -> float | np.ndarray:
+    if np.ndim(force) == 0:
+        return float(force) if state.ndim == 1 else np.full(state.shape[0], float(force))
+    force = np.asarray(force, dtype=np.float64)
+    if state.ndim != 2 or force.shape != (state.shape[0],):
+        raise ValueError(f"force must be a scalar or have shape ({state.shape[0]},), got {force.shape}")
+    return force
+
+
+def derivatives(
+    state: np.ndarray, force: float | np.ndarray, params: CartPoleParams = CartPoleParams()
+) -> np.ndarray:
+    """d/dt [phi, phi_dot, x, x_dot] for one state (4,) or a batch (N, 4) with a force per row."""
+    state = np.asarray(state, dtype=np.float64)
+    phi, phi_dot, _, x_dot = _columns(state)
+    phi_ddot, x_ddot = accelerations(phi, phi_dot, x_dot, _force(force, state), params.as_array())
+    return np.stack([phi_dot, np.asarray(phi_ddot), x_dot, np.asarray(x_ddot)], axis=-1)
+
+
+def rk4_step(
+    state: np.ndarray, force: float | np.ndarray, dt_s: float, params: CartPoleParams = CartPoleParams()
+) -> np.ndarray:
+    """One RK4 step of dt_s with the force held, for one state (4,) or a batch (N, 4)."""
+    state = np.asarray(state, dtype=np.float64)
+    phi, phi_dot, x, x_dot = _columns(state)
+    new = rk4_components(phi, phi_dot, x, x_dot, _force(force, state), float(dt_s), params.as_array())
+    return np.stack([np.asarray(c, dtype=np.float64) for c in new], axis=-1)
+
+
+def total_energy_j(state: np.ndarray, params: CartPoleParams = CartPoleParams()) -> np.ndarray:
+    """Kinetic plus potential energy (J) of the frictionless system; conserved when F = 0."""
+    phi, phi_dot, _, x_dot = _columns(state)
+    mc, m, l, g = params.cart_mass_kg, params.pole_mass_kg, params.pole_half_length_m, params.gravity_m_s2
+    kinetic = (
+        0.5 * (mc + m) * x_dot**2
+        - m * l * x_dot * phi_dot * np.cos(phi)
+        + 0.5 * (4.0 / 3.0) * m * l**2 * phi_dot**2
+    )
+    return kinetic + m * g * l * np.cos(phi)
+
+
+def horizontal_momentum_kg_m_s(state: np.ndarray, params: CartPoleParams = CartPoleParams()) -> np.ndarray:
+    """Total horizontal momentum of cart and pole; conserved when F = 0 and there is no friction."""
+    phi, phi_dot, _, x_dot = _columns(state)
+    m = params.pole_mass_kg
+    return (params.cart_mass_kg + m) * x_dot - m * params.pole_half_length_m * phi_dot * np.cos(phi)
+
+
+def linearised_upright(params: CartPoleParams = CartPoleParams()) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic (A, B) of the frictionless model linearised at the upright, x' = A x + B F."""
+    mc, m, l, g = params.cart_mass_kg, params.pole_mass_kg, params.pole_half_length_m, params.gravity_m_s2
+    total = mc + m
+    denom = l * (4.0 / 3.0 - m / total)
+    a = np.zeros((4, 4))
+    a[0, 1] = 1.0
+    a[1, 0] = g / denom
+    a[2, 3] = 1.0
+    a[3, 0] = m * l * a[1, 0] / total
+    b = np.zeros(4)
+    b[1] = 1.0 / (total * denom)
+    b[3] = (1.0 + m * l * b[1]) / total
+    return a, b
