@@ -1,0 +1,232 @@
+"""Safety layer between the controller and the bus: pure, deterministic, no I/O.
+
+Every force the controller asks for passes through ``SafetyLayer.step`` before it reaches a frame. The layer
+enforces, in this order: finite feedback, the stale-feedback watchdog, the output-constraint boundary
+|x1| < δ (reaching δ, exactly δ included, trips), the optional cart soft limits, a finite controller output,
+then force saturation to the drive limit and a slew-rate limit. A trip is latched: the force goes to zero
+(or ramps down at the quick-stop rate, if so configured) and only an explicit ``fault_reset`` clears it.
+
+States follow CiA 402 in miniature (``NodeState`` of the protocol): DISABLED -> READY -> ENABLED, and any trip
+-> FAULT_REACTION -> FAULT. A controlled stop keeps ENABLED while the force ramps to zero at the quick-stop rate
+(ignoring the controller), then goes to DISABLED. An emergency stop input is a trip (fault code QUICK_STOP).
+Every transition is kept with its time, reason and fault code, for the recorder to write out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from fasmc_hil.config import SafetyConfig
+from fasmc_hil.protocol.states import FaultCode, NodeState
+
+#: States in which the layer lets a non-zero force out (and in which the watchdogs run).
+FORCE_STATES = frozenset({NodeState.ENABLED, NodeState.FAULT_REACTION})
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One state change of the safety layer."""
+
+    t_s: float
+    from_state: NodeState
+    to_state: NodeState
+    reason: str
+    fault: FaultCode
+
+
+@dataclass
+class SafetyCounters:
+    """How often the layer intervened (cycles) and how often it tripped (per fault code name)."""
+
+    saturated_cycles: int = 0
+    slew_limited_cycles: int = 0
+    warning_zone_cycles: int = 0
+    warning_zone_entries: int = 0
+    stale_feedback_cycles: int = 0
+    trips: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def interventions(self) -> int:
+        """Cycles in which the force that left the layer differed from the controller's (limits) or a trip."""
+        return self.saturated_cycles + self.slew_limited_cycles + sum(self.trips.values())
+
+
+class SafetyLayer:
+    """The controller's only path to the bus: limits, boundary, watchdogs and a latched fault state machine."""
+
+    def __init__(self, config: SafetyConfig, period_s: float) -> None:
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            raise ValueError(f"period_s must be a positive finite number, got {period_s}")
+        self.config = config
+        self.period_s = period_s
+        self._slew_step_n = config.slew_limit_n_per_s * period_s
+        self._ramp_step_n = config.quick_stop_ramp_n_per_s * period_s
+        self._warning_rad = config.warning_fraction * config.constraint_delta_rad
+        self.state = NodeState.DISABLED
+        self.fault = FaultCode.NONE
+        self.fault_reason = ""
+        self.applied_force_n = 0.0
+        self.counters = SafetyCounters()
+        self.transitions: list[Transition] = []
+        self.stopping = False
+        self._in_warning_zone = False
+        self._periods_without_feedback = 0
+
+    # -- commands (CiA 402 controlword in miniature) -------------------------------------------------------
+
+    def switch_on(self, t_s: float, reason: str = "switch on") -> bool:
+        """DISABLED -> READY. False (and no change) from any other state."""
+        return self._command(t_s, NodeState.DISABLED, NodeState.READY, reason)
+
+    def enable(self, t_s: float, reason: str = "enable operation") -> bool:
+        """READY -> ENABLED: from now on the controller's (limited) force goes out. The slew limit starts at 0 N."""
+        self._periods_without_feedback = 0
+        return self._command(t_s, NodeState.READY, NodeState.ENABLED, reason)
+
+    def controlled_stop(self) -> bool:
+        """While ENABLED: ignore the controller and ramp the force to zero at the quick-stop rate, then DISABLED.
+
+        Not a fault; the watchdogs and the boundary stay armed during the ramp. False when not ENABLED.
+        """
+        if self.state is not NodeState.ENABLED:
+            return False
+        self.stopping = True
+        return True
+
+    def emergency_stop(self, t_s: float, reason: str) -> None:
+        """Quick stop / e-stop input: a latched trip with fault code QUICK_STOP."""
+        self.trip(t_s, FaultCode.QUICK_STOP, reason)
+
+    def disable(self, t_s: float, reason: str) -> bool:
+        """READY or ENABLED -> DISABLED with zero force at once. Faults stay latched (use fault_reset)."""
+        if self.state not in (NodeState.READY, NodeState.ENABLED):
+            return False
+        self._go(t_s, NodeState.DISABLED, reason)
+        return True
+
+    def fault_reset(self, t_s: float, reason: str = "fault reset") -> bool:
+        """FAULT -> DISABLED, the one way out of a latched trip; refused while the fault reaction still runs."""
+        if self.state is not NodeState.FAULT:
+            return False
+        self.fault = FaultCode.NONE
+        self.fault_reason = ""
+        self._go(t_s, NodeState.DISABLED, reason)
+        return True
+
+    def trip(self, t_s: float, fault: FaultCode, reason: str) -> None:
+        """Latch a fault from outside the layer (e-stop input, a faulted drive); ignored when already tripped."""
+        if self.state in (NodeState.FAULT_REACTION, NodeState.FAULT):
+            return
+        self.counters.trips[fault.name] = self.counters.trips.get(fault.name, 0) + 1
+        self.fault = fault
+        self.fault_reason = reason
+        self._go(t_s, NodeState.FAULT_REACTION, reason)
+        if self.config.fault_reaction == "zero_force" or self.applied_force_n == 0.0:
+            self._finish_fault_reaction(t_s)
+
+    # -- the cyclic decision -------------------------------------------------------------------------------
+
+    def step(
+        self,
+        t_s: float,
+        x1_rad: float,
+        cart_x_m: float,
+        feedback_fresh: bool,
+        commanded_force_n: float,
+    ) -> float:
+        """The force (N) that may reach the drive this period, given the latest feedback and the controller's ask.
+
+        ``x1_rad`` and ``cart_x_m`` are the latest measured values (held when this period brought no fresh
+        frame, which ``feedback_fresh`` says). Outside ENABLED the controller's force is ignored.
+        """
+        if self.state not in FORCE_STATES:
+            return 0.0  # _go keeps applied_force_n at zero outside the force states
+        self._check_feedback(t_s, x1_rad, cart_x_m, feedback_fresh)
+        if self.state is NodeState.ENABLED and not self.stopping:
+            self._check_command(t_s, commanded_force_n)
+        if self.state is NodeState.ENABLED and not self.stopping:
+            self.applied_force_n = self._limit(commanded_force_n)
+        elif self.state in FORCE_STATES:
+            self._ramp_down(t_s)
+        return self.applied_force_n
+
+    # -- internals ------------------------------------------------------------------------------------------
+
+    def _check_feedback(self, t_s: float, x1_rad: float, cart_x_m: float, feedback_fresh: bool) -> None:
+        cfg = self.config
+        if feedback_fresh:
+            self._periods_without_feedback = 0
+        else:
+            self._periods_without_feedback += 1
+            self.counters.stale_feedback_cycles += 1
+        if not (math.isfinite(x1_rad) and math.isfinite(cart_x_m)):
+            self.trip(t_s, FaultCode.NON_FINITE, f"non-finite feedback x1={x1_rad} cart_x={cart_x_m}")
+            return
+        if self._periods_without_feedback >= cfg.stale_feedback_periods:
+            self.trip(
+                t_s,
+                FaultCode.STALE_FEEDBACK,
+                f"no fresh encoder frame for {self._periods_without_feedback} periods",
+            )
+            return
+        abs_x1 = abs(x1_rad)
+        if abs_x1 >= cfg.constraint_delta_rad:
+            self.trip(t_s, FaultCode.CONSTRAINT, f"|x1| = {abs_x1:.5f} rad reached δ = {cfg.constraint_delta_rad}")
+            return
+        if cfg.cart_soft_limit_m is not None and abs(cart_x_m) >= cfg.cart_soft_limit_m:
+            self.trip(
+                t_s, FaultCode.SOFT_LIMIT, f"|cart x| = {abs(cart_x_m):.4f} m reached {cfg.cart_soft_limit_m} m"
+            )
+            return
+        in_zone = abs_x1 >= self._warning_rad
+        if in_zone:
+            self.counters.warning_zone_cycles += 1
+            if not self._in_warning_zone:
+                self.counters.warning_zone_entries += 1
+        self._in_warning_zone = in_zone
+
+    def _check_command(self, t_s: float, commanded_force_n: float) -> None:
+        if not math.isfinite(commanded_force_n):
+            self.trip(t_s, FaultCode.NON_FINITE, f"non-finite controller output {commanded_force_n}")
+
+    def _limit(self, commanded_force_n: float) -> float:
+        limit = self.config.force_limit_n
+        force = commanded_force_n
+        if force > limit or force < -limit:
+            force = limit if force > 0.0 else -limit
+            self.counters.saturated_cycles += 1
+        previous = self.applied_force_n
+        if force > previous + self._slew_step_n:
+            force = previous + self._slew_step_n
+            self.counters.slew_limited_cycles += 1
+        elif force < previous - self._slew_step_n:
+            force = previous - self._slew_step_n
+            self.counters.slew_limited_cycles += 1
+        return force
+
+    def _ramp_down(self, t_s: float) -> None:
+        previous = self.applied_force_n
+        magnitude = max(abs(previous) - self._ramp_step_n, 0.0)
+        self.applied_force_n = math.copysign(magnitude, previous) if magnitude > 0.0 else 0.0
+        if self.applied_force_n == 0.0:
+            if self.state is NodeState.FAULT_REACTION:
+                self._finish_fault_reaction(t_s)
+            else:
+                self._go(t_s, NodeState.DISABLED, "controlled stop complete: force ramped to zero")
+
+    def _finish_fault_reaction(self, t_s: float) -> None:
+        self._go(t_s, NodeState.FAULT, f"fault reaction complete ({self.config.fault_reaction}): force zero")
+
+    def _command(self, t_s: float, required: NodeState, target: NodeState, reason: str) -> bool:
+        if self.state is not required:
+            return False
+        self._go(t_s, target, reason)
+        return True
+
+    def _go(self, t_s: float, target: NodeState, reason: str) -> None:
+        if target not in FORCE_STATES:
+            self.applied_force_n = 0.0
+            self.stopping = False
+        self.transitions.append(Transition(t_s, self.state, target, reason, self.fault))
+        self.state = target
