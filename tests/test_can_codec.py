@@ -1,0 +1,223 @@
+"""The CAN protocol: every frame of the DBC round-trips through the codec, and malformed frames are refused."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+
+import can
+import pytest
+
+from fasmc_hil.config import EncoderConfig
+from fasmc_hil.protocol import (
+    DBC_PATH,
+    AliveCounterCheck,
+    Codec,
+    ControllerStatus,
+    CounterStatus,
+    DriveStatus,
+    EncoderFeedback,
+    FaultCode,
+    ForceCommand,
+    FrameError,
+    NodeState,
+    QuickStop,
+    QuickStopSource,
+    RejectReason,
+    load_database,
+    next_alive_counter,
+)
+from fasmc_hil.protocol.scaling import cart_counts_to_m, cart_m_to_counts, pole_counts_to_rad, pole_rad_to_counts
+
+ALL_FRAMES = [
+    EncoderFeedback(pole_counts=-8_388_608, cart_counts=8_388_607, counter=15),
+    EncoderFeedback(pole_counts=291, cart_counts=-12_345, counter=0),
+    ForceCommand(force_n=-10_000.0, enable=True, fault_reset=False, counter=7),
+    ForceCommand(force_n=31.415, enable=False, fault_reset=True, counter=1),
+    QuickStop(source=QuickStopSource.OPERATOR, counter=3),
+    ControllerStatus(state=NodeState.FAULT_REACTION, fault=FaultCode.CONSTRAINT, counter=9),
+    DriveStatus(state=NodeState.FAULT, fault=FaultCode.WATCHDOG, applied_force_n=-99.99, rejected_frames=65_535,
+                counter=4),
+]
+
+
+@pytest.fixture(scope="module")
+def codec() -> Codec:
+    return Codec(node_id=1)
+
+
+@pytest.mark.parametrize("frame", ALL_FRAMES, ids=lambda f: type(f).__name__)
+def test_every_frame_round_trips_as_eight_protected_bytes(codec: Codec, frame) -> None:
+    msg = codec.encode(frame)
+    assert len(msg.data) == 8 and msg.dlc == 8 and not msg.is_extended_id
+    assert msg.data[1] & 0x0F == frame.counter  # E2E profile 2: counter in the low nibble of byte 1
+    decoded = codec.decode(msg)
+    assert type(decoded) is type(frame)
+    for name, value in ((f.name, getattr(frame, f.name)) for f in dataclasses.fields(frame)):
+        if isinstance(value, float):
+            assert getattr(decoded, name) == pytest.approx(value, abs=0.005)
+        else:
+            assert getattr(decoded, name) == value
+
+
+def test_force_resolution_is_better_than_a_hundredth_of_a_newton(codec: Codec) -> None:
+    for force in (0.004, 0.013, 12.3456, -99.9991, 9_999.999):
+        decoded = codec.decode(codec.encode(ForceCommand(force, enable=True)))
+        assert abs(decoded.force_n - force) <= 0.0005 + 1e-9
+
+
+def test_force_range_covers_the_largest_configurable_limit(codec: Codec) -> None:
+    from fasmc_hil.config import EmulatorConfig, SafetyConfig
+
+    largest = max(
+        EmulatorConfig.model_fields["drive_force_limit_n"].metadata[1].le,
+        SafetyConfig.model_fields["force_limit_n"].metadata[1].le,
+    )
+    low, high = codec.signal_range(ForceCommand, "force_n")
+    assert low <= -largest and high >= largest
+    assert codec.decode(codec.encode(ForceCommand(-largest, enable=True))).force_n == pytest.approx(-largest)
+
+
+def test_e2e_crc_is_cantools_profile2_with_the_frames_data_id(codec: Codec) -> None:
+    from cantools.autosar.end_to_end import compute_profile2_crc
+
+    data_ids = set()
+    for frame in ALL_FRAMES:
+        msg = codec.encode(frame)
+        data_id = codec.data_id(type(frame))
+        data_ids.add(data_id)
+        assert msg.data[0] == compute_profile2_crc(bytes(msg.data), data_id)
+    assert len(data_ids) == 5  # one per frame type: a frame under another frame's id fails its CRC
+
+
+@pytest.mark.parametrize("frame", ALL_FRAMES[::2], ids=lambda f: type(f).__name__)
+def test_any_flipped_bit_fails_the_crc(codec: Codec, frame) -> None:
+    data = bytes(codec.encode(frame).data)
+    for bit in range(8, 64):  # every payload bit outside the CRC byte itself
+        corrupted = bytearray(data)
+        corrupted[bit // 8] ^= 1 << (bit % 8)
+        msg = can.Message(arbitration_id=codec.frame_id(type(frame)), data=corrupted, is_extended_id=False)
+        with pytest.raises(FrameError) as error:
+            codec.decode(msg)
+        assert error.value.reason is RejectReason.CRC
+
+
+def test_wrong_length_unknown_id_and_non_data_frames_are_refused(codec: Codec) -> None:
+    good = codec.encode(ALL_FRAMES[2])
+    short = can.Message(arbitration_id=good.arbitration_id, data=good.data[:7], is_extended_id=False)
+    with pytest.raises(FrameError) as error:
+        codec.decode(short)
+    assert error.value.reason is RejectReason.LENGTH
+    with pytest.raises(FrameError) as error:
+        codec.decode(can.Message(arbitration_id=0x123, data=good.data, is_extended_id=False))
+    assert error.value.reason is RejectReason.UNKNOWN_ID
+    with pytest.raises(FrameError) as error:  # same number, 29-bit id: not ours
+        codec.decode(can.Message(arbitration_id=good.arbitration_id, data=good.data, is_extended_id=True))
+    assert error.value.reason is RejectReason.UNKNOWN_ID
+    remote = can.Message(arbitration_id=good.arbitration_id, is_remote_frame=True, dlc=8, is_extended_id=False)
+    with pytest.raises(FrameError) as error:
+        codec.decode(remote)
+    assert error.value.reason is RejectReason.NOT_DATA_FRAME
+
+
+def test_out_of_range_and_unnamed_values_are_refused_even_with_a_valid_crc(codec: Codec) -> None:
+    from cantools.autosar.end_to_end import apply_profile2_crc
+
+    message = codec.database.get_message_by_name("ForceCommand")
+    raw = message.encode({"CRC": 0, "AliveCounter": 1, "Enable": 1, "FaultReset": 0, "Force": 2_000_000.0},
+                         strict=False)
+    forged = can.Message(arbitration_id=codec.frame_id(ForceCommand),
+                         data=apply_profile2_crc(raw, codec.data_id(ForceCommand)), is_extended_id=False)
+    with pytest.raises(FrameError) as error:
+        codec.decode(forged)
+    assert error.value.reason is RejectReason.OUT_OF_RANGE and "Force" in str(error.value)
+
+    status = codec.database.get_message_by_name("DriveStatus")
+    raw = status.encode({"CRC": 0, "AliveCounter": 1, "State": 4, "FaultCode": 10, "AppliedForce": 0,
+                         "RejectedFrames": 0}, strict=False)
+    bad_state = bytearray(raw)
+    bad_state[1] = (bad_state[1] & 0x0F) | (9 << 4)  # State = 9: no such state
+    forged = can.Message(arbitration_id=codec.frame_id(DriveStatus),
+                         data=apply_profile2_crc(bytes(bad_state), codec.data_id(DriveStatus)), is_extended_id=False)
+    with pytest.raises(FrameError) as error:
+        codec.decode(forged)
+    assert error.value.reason is RejectReason.OUT_OF_RANGE
+
+
+def test_encoding_refuses_non_finite_and_out_of_range_values(codec: Codec) -> None:
+    for force in (math.nan, math.inf, -math.inf):
+        with pytest.raises(FrameError) as error:
+            codec.encode(ForceCommand(force, enable=True))
+        assert error.value.reason is RejectReason.NON_FINITE
+    with pytest.raises(FrameError) as error:
+        codec.encode(ForceCommand(10_000.5, enable=True))
+    assert error.value.reason is RejectReason.OUT_OF_RANGE
+    with pytest.raises(FrameError) as error:
+        codec.encode(EncoderFeedback(0, 0, counter=16))
+    assert error.value.reason is RejectReason.OUT_OF_RANGE
+
+
+def test_arbitration_ids_derive_from_the_node_id() -> None:
+    one, five = Codec(node_id=1), Codec(node_id=5)
+    expected_function_codes = {EncoderFeedback: 0x180, ForceCommand: 0x200, QuickStop: 0x080,
+                               ControllerStatus: 0x680, DriveStatus: 0x700}
+    for frame_type, function_code in expected_function_codes.items():
+        assert one.frame_id(frame_type) == function_code | 1
+        assert five.frame_id(frame_type) == function_code | 5
+    msg = five.encode(ForceCommand(1.0, enable=True))
+    assert five.decode(msg) == ForceCommand(1.0, enable=True)
+    with pytest.raises(FrameError) as error:
+        one.decode(msg)
+    assert error.value.reason is RejectReason.UNKNOWN_ID
+    with pytest.raises(ValueError, match="node_id"):
+        Codec(node_id=0)
+
+
+def test_the_dbc_has_every_frame_and_cantools_dump_shows_them() -> None:
+    db = load_database()
+    assert {m.name for m in db.messages} == {
+        "EncoderFeedback", "ForceCommand", "QuickStop", "ControllerStatus", "DriveStatus"}
+    assert all(m.length == 8 and not m.is_extended_frame for m in db.messages)
+    dump = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC_PATH)],
+                          capture_output=True, text=True, check=True).stdout
+    for m in db.messages:
+        assert f"Name:           {m.name}" in dump
+
+
+def test_state_enums_match_the_dbc_value_tables() -> None:
+    db = load_database()
+    for message_name in ("ControllerStatus", "DriveStatus"):
+        message = db.get_message_by_name(message_name)
+        states = {int(k): str(v) for k, v in message.get_signal_by_name("State").choices.items()}
+        faults = {int(k): str(v) for k, v in message.get_signal_by_name("FaultCode").choices.items()}
+        assert states == {s.value: s.name for s in NodeState}
+        assert faults == {f.value: f.name for f in FaultCode}
+    sources = db.get_message_by_name("QuickStop").get_signal_by_name("Source").choices
+    assert {int(k): str(v) for k, v in sources.items()} == {s.value: s.name for s in QuickStopSource}
+
+
+def test_alive_counter_check_reports_ok_repeated_and_gaps_across_the_wrap() -> None:
+    check = AliveCounterCheck()
+    assert check.check(14).status is CounterStatus.FIRST
+    assert check.check(15).status is CounterStatus.OK
+    assert check.check(next_alive_counter(15)).status is CounterStatus.OK  # 15 -> 0 wraps
+    repeated = check.check(0)
+    assert repeated.status is CounterStatus.REPEATED and not repeated.accepted
+    gap = check.check(4)  # 1, 2, 3 lost
+    assert gap.status is CounterStatus.GAP and gap.lost == 3 and gap.accepted
+    assert check.check(2).lost == 13  # backwards is a gap modulo 16 (14 frames later)
+    check.reset()
+    assert check.check(9).status is CounterStatus.FIRST
+
+
+def test_encoder_scaling_round_trips_counts_and_quantises_to_the_nearest_count() -> None:
+    encoder = EncoderConfig(pole_counts_per_rev=4096, cart_counts_per_m=10_000)
+    count_rad = 2 * math.pi / 4096
+    assert pole_rad_to_counts(0.5, encoder) == round(0.5 / count_rad)
+    assert abs(pole_counts_to_rad(pole_rad_to_counts(0.5, encoder), encoder) - 0.5) <= count_rad / 2
+    assert pole_rad_to_counts(-0.4 * count_rad, encoder) == 0
+    assert pole_counts_to_rad(-1024, encoder) == pytest.approx(-math.pi / 2)
+    assert cart_m_to_counts(-1.23456, encoder) == -12_346
+    assert cart_counts_to_m(25_000, encoder) == 2.5
