@@ -1,0 +1,1 @@
+"""The paper's experiments, claims and report (`fasmc-hil paper`): experiments -> runner -> claims -> report."""

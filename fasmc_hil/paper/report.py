@@ -1,0 +1,310 @@
+"""Write the paper-reproduction report directory: report.md, results.json and PNG figures like the paper's.
+
+Input is what the runner produced (per run: experiment, metrics, extras, decimated trace) and the evaluated
+claims; nothing here computes a verdict. Figures use matplotlib's Agg backend on the decimated traces.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+
+from fasmc_hil.paper.claims import DELTA_RAD, ClaimResult  # noqa: E402
+from fasmc_hil.paper.experiments import (  # noqa: E402
+    FIRST_ORDER_B_READINGS,
+    NOISE_LEVELS_RAD_S2,
+    PAPER_X0_S3_2,
+    PAPER_X0_S3_3,
+    THETA_N0_VARIANT,
+    first_order_key,
+    noise_key,
+    pendulum_key,
+)
+
+Runs = Mapping[str, Mapping[str, Any]]
+BOUNDARY_X0 = (0.5, 0.8)
+FIGURE_DPI = 110
+
+
+def write_report(out_dir: Path, runs: Runs, claims: Sequence[ClaimResult], settings: Mapping[str, Any]) -> list[Path]:
+    """Write everything into out_dir (created if needed); returns the paths written."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figures = write_figures(out_dir, runs)
+    results_path = out_dir / "results.json"
+    results_path.write_text(json.dumps(results_document(runs, claims, settings), indent=2, allow_nan=False))
+    report_path = out_dir / "report.md"
+    report_path.write_text(report_markdown(runs, claims, settings, [p.name for p in figures]))
+    return [report_path, results_path, *figures]
+
+
+def results_document(runs: Runs, claims: Sequence[ClaimResult], settings: Mapping[str, Any]) -> dict[str, Any]:
+    """Every figure of the report as one JSON document (traces are left to the PNGs)."""
+    return {
+        "settings": dict(settings),
+        "claims": [claim.as_dict() for claim in claims],
+        "runs": {
+            key: {"experiment": run["experiment"], "metrics": run["metrics"], "extras": run["extras"]}
+            for key, run in runs.items()
+        },
+    }
+
+
+# ----------------------------------------------------------------------------------------------- markdown
+
+
+def _cell(value: Any, digits: int = 4) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value).replace("|", "\\|")
+
+
+def _table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def claims_table(claims: Sequence[ClaimResult]) -> str:
+    return _table(
+        ["id", "paper claim", "testable form", "measured", "verdict", "spec expects", "as expected"],
+        (
+            [c.claim_id, c.paper_claim, c.testable_form, c.measured, c.verdict, c.expected, c.matches_expectation]
+            for c in claims
+        ),
+    )
+
+
+def _pendulum_rows(runs: Runs) -> Iterable[list[Any]]:
+    for key, run in runs.items():
+        if run["experiment"]["kind"] != "pendulum":
+            continue
+        m = run["metrics"]
+        yield [
+            key,
+            m["max_abs_x1_rad"],
+            m["reached_delta_t_s"],
+            m["s_coarse_settled_t_s"],
+            m["s_fine_settled_t_s"],
+            m["peak_abs_u_n"],
+            None if m["peak_abs_u_t_s"] is None else m["peak_abs_u_t_s"] * 1e3,
+            _range(m["steady_u_min_n"], m["steady_u_max_n"]),
+            _range(m["steady_u_average_min_n"], m["steady_u_average_max_n"]),
+            m["steady_rms_u_n"],
+            m["chattering_n_per_s"],
+            m["steady_max_abs_s"],
+            m["cart_final_x_m"],
+            m["cart_max_abs_x_m"],
+        ]
+
+
+def _first_order_rows(runs: Runs) -> Iterable[list[Any]]:
+    for key, run in runs.items():
+        if run["experiment"]["kind"] != "first_order":
+            continue
+        m, x = run["metrics"], run["extras"]
+        yield [
+            key,
+            _range(x["s_min"], x["s_max"]),
+            _range(x["x_min"], x["x_max"]),
+            _range(x["u_min"], x["u_max"]),
+            x["tracking_rms_after_1s"],
+            m["s_coarse_settled_t_s"],
+            m["rms_u_n"],
+            m["chattering_n_per_s"],
+        ]
+
+
+def _range(low: float | None, high: float | None) -> str:
+    return "—" if low is None or high is None else f"{low:.3g} … {high:.3g}"
+
+
+def report_markdown(
+    runs: Runs, claims: Sequence[ClaimResult], settings: Mapping[str, Any], figure_names: Sequence[str]
+) -> str:
+    as_expected = sum(c.matches_expectation for c in claims)
+    setting_lines = "\n".join(f"- {name}: {_cell(value)}" for name, value in settings.items())
+    pendulum = _table(
+        [
+            "run", "max abs x1 (rad)", "reached δ at (s)", "abs s ≤ 0.1 from (s)", "abs s ≤ 1e-3 from (s)",
+            "peak abs u (N)", "peak at (ms)", "steady u (N)", "steady u, moving avg (N)", "steady rms u (N)",
+            "chattering (N/s)", "steady max abs s", "cart final x (m)", "cart max abs x (m)",
+        ],
+        _pendulum_rows(runs),
+    )  # fmt: skip
+    first_order = _table(
+        ["run", "s range", "x range", "u range (N)", "rms x − x_d after 1 s", "abs s ≤ 0.1 from (s)",
+         "rms u (N)", "chattering (N/s)"],
+        _first_order_rows(runs),
+    )  # fmt: skip
+    images = "\n\n".join(f"![{name}]({name})" for name in figure_names)
+    return f"""# Reproduction of Leng (2024), fuzzy adaptive second-order SMC of an inverted pendulum
+
+Generated by `fasmc-hil paper`. Every verdict below is computed from the simulations of this run; the spec's
+expected outcome (`shared/spec/fasmc-controllers.md` §5) stands beside it. {as_expected} of {len(claims)} claims
+came out as the spec expects.
+
+## Settings
+
+{setting_lines}
+
+## Claims
+
+{claims_table(claims)}
+
+## Pendulum runs (u3–u8)
+
+Steady figures are over t ≥ the steady start; the moving average is over the trailing window (see settings).
+
+{pendulum}
+
+## First-order runs (u1, u2, u2yh; two readings of b)
+
+{first_order}
+
+## Figures
+
+{images}
+"""
+
+
+# ------------------------------------------------------------------------------------------------ figures
+
+
+def _trace(runs: Runs, key: str) -> Mapping[str, Any]:
+    return runs[key]["trace"]
+
+
+def _x0_label(x0: Sequence[float]) -> str:
+    return f"({x0[0]:g}, {x0[1]:g})"
+
+
+def _phase(ax: Axes, runs: Runs, controller: str, x0s: Sequence[tuple[float, float]]) -> None:
+    for x0 in x0s:
+        trace = _trace(runs, pendulum_key(controller, x0))
+        ax.plot(trace["s"], trace["s_dot"], lw=0.9, label=_x0_label(x0))
+    ax.plot([0.0], [0.0], "k+", ms=10)
+    ax.set(xlabel="s (rad)", ylabel="ṡ (rad/s)", title=f"{controller}: s–ṡ phase plane")
+    ax.legend(fontsize=7)
+
+
+def _x1(ax: Axes, runs: Runs, keys: Mapping[str, str], t_max_s: float | None = None, title: str = "") -> None:
+    for label, key in keys.items():
+        trace = _trace(runs, key)
+        ax.plot(trace["t_s"], trace["x1_rad"], lw=0.9, label=label)
+    for edge in (DELTA_RAD, -DELTA_RAD):
+        ax.axhline(edge, color="r", ls="--", lw=0.8)
+    ax.axhspan(-DELTA_RAD, DELTA_RAD, color="g", alpha=0.05)
+    if t_max_s is not None:
+        ax.set_xlim(0.0, t_max_s)
+    ax.set(xlabel="t (s)", ylabel="x1 (rad)", title=title or "x1(t), constraint ±δ")
+    ax.legend(fontsize=7)
+
+
+def _u_full(ax: Axes, runs: Runs, keys: Mapping[str, str], signal: str = "u") -> None:
+    for label, key in keys.items():
+        band = _trace(runs, key)["envelopes"][signal]
+        ax.fill_between(band["t_s"], band["min"], band["max"], step="post", alpha=0.5, label=label, lw=0.5)
+    ax.set_yscale("symlog", linthresh=50.0)
+    ax.set(xlabel="t (s)", ylabel="u (N), symlog", title="u(t), min/max envelope")
+    ax.legend(fontsize=7)
+
+
+def _u_zoom(ax: Axes, runs: Runs, keys: Mapping[str, str], signal: str = "u") -> None:
+    for label, key in keys.items():
+        early = _trace(runs, key)["early"]
+        ax.plot([t * 1e3 for t in early["t_s"]], early[signal], lw=0.8, label=label)
+    ax.set(xlabel="t (ms)", ylabel="u (N)", title="u(t), first 50 ms")
+    ax.legend(fontsize=7)
+
+
+def _save(fig: plt.Figure, out_dir: Path, name: str) -> Path:
+    path = out_dir / name
+    fig.tight_layout()
+    fig.savefig(path, dpi=FIGURE_DPI)
+    plt.close(fig)
+    return path
+
+
+def _fig_phase(out_dir: Path, runs: Runs, controller: str, x0s: Sequence[tuple[float, float]], name: str) -> Path:
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    _phase(left, runs, controller, x0s)
+    _x1(right, runs, {_x0_label(x0): pendulum_key(controller, x0) for x0 in x0s}, title=f"{controller}: x1(t), ±δ")
+    return _save(fig, out_dir, name)
+
+
+def _fig_control(out_dir: Path, runs: Runs, keys: Mapping[str, str], name: str, x1_zoom_s: float) -> Path:
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    _x1(axes[0], runs, keys, t_max_s=x1_zoom_s, title=f"x1(t) from (0.5, 0.8), first {x1_zoom_s:g} s, ±δ")
+    _u_full(axes[1], runs, keys)
+    _u_zoom(axes[2], runs, keys)
+    return _save(fig, out_dir, name)
+
+
+def _fig_comparison(out_dir: Path, runs: Runs) -> Path:
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    _x1(left, runs, {c: pendulum_key(c, BOUNDARY_X0) for c in ("u3", "u5", "u6")}, t_max_s=3.0,
+        title="u3, u5, u6 from (0.5, 0.8): x1(t), ±δ")  # fmt: skip
+    for level in sorted(NOISE_LEVELS_RAD_S2):
+        trace = _trace(runs, noise_key(level))
+        right.plot(trace["t_s"], trace["s"], lw=0.7, label=f"σ = {level:g} rad/s²")
+    right.set_ylim(-0.05, 0.05)
+    right.set(xlabel="t (s)", ylabel="s (rad)", title="u3 from (0.5, 0.8) with white noise on ẋ2")
+    right.legend(fontsize=7)
+    return _save(fig, out_dir, "fig9_u3_u5_u6_noise.png")
+
+
+def _fig_first_order(out_dir: Path, runs: Runs) -> Path:
+    fig, axes = plt.subplots(len(FIRST_ORDER_B_READINGS), 3, figsize=(15, 3.6 * len(FIRST_ORDER_B_READINGS)),
+                             squeeze=False)  # fmt: skip
+    for row, reading in zip(axes, FIRST_ORDER_B_READINGS):
+        keys = {c: first_order_key(c, reading) for c in ("u1", "u2")}
+        reference = _trace(runs, keys["u1"])
+        row[0].plot(reference["t_s"], reference["x_d"], "k--", lw=1.0, label="x_d")
+        for label, key in keys.items():
+            trace = _trace(runs, key)
+            row[0].plot(trace["t_s"], trace["x"], lw=0.8, label=f"x under {label}")
+            row[1].plot(trace["t_s"], trace["s"], lw=0.8, label=label)
+        row[0].set(xlabel="t (s)", ylabel="x", title=f"b = {reading}: x vs x_d")
+        row[1].set(xlabel="t (s)", ylabel="s = x − x_d", title=f"b = {reading}: s(t)")
+        _u_full(row[2], runs, keys)
+        row[2].set_title(f"b = {reading}: u(t), min/max envelope")
+        for ax in row[:2]:
+            ax.legend(fontsize=7)
+    return _save(fig, out_dir, "fig4_5_first_order.png")
+
+
+def write_figures(out_dir: Path, runs: Runs) -> list[Path]:
+    """The paper's figures, redrawn from this run: Figs. 4/5 (first order), 6–12 (pendulum)."""
+    boundary_u3_u4 = {
+        "u3": pendulum_key("u3", BOUNDARY_X0),
+        "u4": pendulum_key("u4", BOUNDARY_X0),
+        f"u4, {THETA_N0_VARIANT.label}": pendulum_key("u4", BOUNDARY_X0, THETA_N0_VARIANT.label),
+    }
+    boundary_u7_u8 = {c: pendulum_key(c, BOUNDARY_X0) for c in ("u7", "u8")}
+    return [
+        _fig_first_order(out_dir, runs),
+        _fig_phase(out_dir, runs, "u3", PAPER_X0_S3_2, "fig6_7a_u3_phase.png"),
+        _fig_control(out_dir, runs, boundary_u3_u4, "fig7b_8_u3_u4.png", x1_zoom_s=0.3),
+        _fig_comparison(out_dir, runs),
+        _fig_phase(out_dir, runs, "u8", PAPER_X0_S3_3, "fig10_u8_phase.png"),
+        _fig_phase(out_dir, runs, "u7", PAPER_X0_S3_3, "fig11_u7_phase.png"),
+        _fig_control(out_dir, runs, boundary_u7_u8, "fig12_u7_u8.png", x1_zoom_s=0.3),
+    ]
+
+
+def finite_or_none(value: float) -> float | None:
+    """JSON has no NaN/inf: map them to None."""
+    return value if math.isfinite(value) else None
