@@ -6,7 +6,7 @@ the configuration comes from.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -93,6 +93,27 @@ class ControllerConfig(_Strict):
     overrides: dict[str, float] = Field(default_factory=dict)
 
 
+class LoopConfig(_Strict):
+    """Timing of the controller's fixed-rate loop and of its start and end (see docs/hil-run.md)."""
+
+    spin_window_s: float = Field(
+        3e-4, ge=0.0, le=0.01, description="sleep until this long before a deadline, then busy-wait"
+    )
+    realtime_priority: int | None = Field(
+        50, ge=1, le=99, description="SCHED_FIFO priority of the loop thread when permitted; None: do not try"
+    )
+    cpu_affinity: Annotated[int, Field(ge=0, le=4095)] | Literal["auto", "off"] = Field(
+        "auto", description="pin the loop thread to this CPU; auto: the last CPU the process may use"
+    )
+    switch_interval_s: float = Field(
+        1e-4, gt=0.0, le=0.01, description="interpreter thread switch interval during the run (sys.setswitchinterval)"
+    )
+    live_feedback_frames: int = Field(3, ge=1, le=1_000, description="valid encoder frames in a row before enabling")
+    feedback_timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="how long to wait for live feedback")
+    fault_tail_s: float = Field(0.25, ge=0.0, le=60.0, description="keep recording this long after a trip")
+    heartbeat_period_s: float = Field(0.1, gt=0.0, le=10.0, description="controller status frame period")
+
+
 class RunConfig(_Strict):
     """A whole HIL run: controller, initial state, timing, bus, safety and emulator."""
 
@@ -105,6 +126,7 @@ class RunConfig(_Strict):
     rate_estimator: RateEstimatorConfig = RateEstimatorConfig()
     safety: SafetyConfig = SafetyConfig()
     emulator: EmulatorConfig = EmulatorConfig()
+    loop: LoopConfig = LoopConfig()
     armed: bool = Field(
         False,
         description="attach mode only: allow enabling a real drive. Runs with our own emulator are always "
