@@ -1,0 +1,153 @@
+"""Gaussian fuzzy basis functions (spec §2.2 and §3, paper Eqs. 12, 13, 27).
+
+Singleton fuzzifier, Gaussian sets μ_j(x) = exp(−((x − c_j)/w)²), product inference and centre-average
+defuzzification give the normalised basis ξ_j = μ_j / Σμ (one input) and, for two inputs,
+
+    ψ_{l1 l2}(x1, x2) = μ_{l1}(x1) μ_{l2}(x2) / (Σμ(x1) Σμ(x2)),   flattened index n2·l1 + l2 (0-based),
+
+which is the outer product of the two normalised 1-input bases (the double sum of Eq. 27 factorises).
+
+Numerical stability: the largest exponent (that of the nearest centre, since all sets of one input share a width)
+is subtracted before ``exp``. The difference of two exponents is evaluated as
+−(c_k − c_j)((x − c_j) + (x − c_k))/w², which stays finite or goes to −∞ (never NaN) for any finite x, so
+Σψ = 1, ψ ≥ 0 and no NaN even at x = ±1e300.
+
+Each basis packs into one float64 vector that the numba kernels take (``basis_1d``, ``basis_2d``); the classes
+below are the user-facing side and evaluate through the same kernels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def normalised_memberships(x: float, centres: np.ndarray, width: float, out: np.ndarray) -> None:
+    """out[j] = μ_j(x) / Σ_k μ_k(x) for Gaussian sets of one common width (stable for any finite x)."""
+    n = centres.shape[0]
+    # Nearest centre from the midpoints (robust where |x - c_j| rounds to the same value for every j).
+    nearest = 0
+    for j in range(n - 1):
+        if x > 0.5 * (centres[j] + centres[j + 1]):
+            nearest = j + 1
+    c_k = centres[nearest]
+    inv_w2 = 1.0 / (width * width)
+    total = 0.0
+    for j in range(n):
+        if j == nearest:
+            value = 1.0
+        else:
+            c_j = centres[j]
+            value = math.exp(-(c_k - c_j) * ((x - c_j) + (x - c_k)) * inv_w2)
+        out[j] = value
+        total += value
+    for j in range(n):
+        out[j] /= total
+
+
+# Packed layouts. 1 input: [n, width, c_0 .. c_{n-1}]. 2 inputs: [n1, n2, w1, w2, c1_0 .., c2_0 ..].
+
+
+@njit(cache=True)
+def basis_1d(x: float, packed: np.ndarray, out: np.ndarray) -> None:
+    """Normalised 1-input basis ξ(x) into out (n,)."""
+    n = int(packed[0])
+    normalised_memberships(x, packed[2 : 2 + n], packed[1], out)
+
+
+@njit(cache=True)
+def basis_2d(x1: float, x2: float, packed: np.ndarray, out: np.ndarray) -> None:
+    """Normalised 2-input product basis ψ(x1, x2) into out (n1·n2,), index n2·l1 + l2."""
+    n1 = int(packed[0])
+    n2 = int(packed[1])
+    mu1 = np.empty(n1)
+    mu2 = np.empty(n2)
+    normalised_memberships(x1, packed[4 : 4 + n1], packed[2], mu1)
+    normalised_memberships(x2, packed[4 + n1 : 4 + n1 + n2], packed[3], mu2)
+    for l1 in range(n1):
+        for l2 in range(n2):
+            out[n2 * l1 + l2] = mu1[l1] * mu2[l2]
+
+
+@dataclass(frozen=True)
+class GaussianPartition:
+    """The fuzzy sets of one input: strictly increasing centres and one common width (same unit as the input)."""
+
+    centres: tuple[float, ...]
+    width: float
+
+    def __post_init__(self) -> None:
+        centres = np.asarray(self.centres, dtype=np.float64)
+        if centres.ndim != 1 or centres.size < 1 or not np.all(np.isfinite(centres)):
+            raise ValueError(f"centres must be a non-empty sequence of finite numbers, got {self.centres!r}")
+        if np.any(np.diff(centres) <= 0.0):
+            raise ValueError(f"centres must be strictly increasing, got {self.centres!r}")
+        if not (math.isfinite(self.width) and self.width > 0.0):
+            raise ValueError(f"width must be a finite number > 0, got {self.width!r}")
+
+    @classmethod
+    def evenly_spaced(cls, first: float, last: float, count: int, width: float) -> GaussianPartition:
+        """count sets with centres evenly spaced from first to last."""
+        return cls(tuple(float(c) for c in np.linspace(first, last, count)), float(width))
+
+    @property
+    def size(self) -> int:
+        return len(self.centres)
+
+
+@dataclass(frozen=True)
+class FuzzyBasis1D:
+    """ξ(x): normalised basis of a 1-input fuzzy system (spec §2.2)."""
+
+    partition: GaussianPartition
+    packed: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        p = self.partition
+        object.__setattr__(self, "packed", np.array([p.size, p.width, *p.centres], dtype=np.float64))
+
+    @property
+    def size(self) -> int:
+        return self.partition.size
+
+    def __call__(self, x: float) -> np.ndarray:
+        out = np.empty(self.size)
+        basis_1d(float(x), self.packed, out)
+        return out
+
+
+@dataclass(frozen=True)
+class FuzzyBasis2D:
+    """ψ(x1, x2): normalised product basis of a 2-input fuzzy system with n1·n2 rules (spec §3, Eq. 27)."""
+
+    partition1: GaussianPartition
+    partition2: GaussianPartition
+    packed: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        p1, p2 = self.partition1, self.partition2
+        packed = np.array([p1.size, p2.size, p1.width, p2.width, *p1.centres, *p2.centres], dtype=np.float64)
+        object.__setattr__(self, "packed", packed)
+
+    @property
+    def size(self) -> int:
+        return self.partition1.size * self.partition2.size
+
+    def __call__(self, x1: float, x2: float) -> np.ndarray:
+        out = np.empty(self.size)
+        basis_2d(float(x1), float(x2), self.packed, out)
+        return out
+
+
+#: Spec §3 / A9: x1 centres kπ/12 (k = −3..3), width π/12; x2 centres −3..3 rad/s, width 1 rad/s. 49 rules.
+PENDULUM_BASIS = FuzzyBasis2D(
+    GaussianPartition.evenly_spaced(-math.pi / 4.0, math.pi / 4.0, 7, math.pi / 12.0),
+    GaussianPartition.evenly_spaced(-3.0, 3.0, 7, 1.0),
+)
+
+#: Spec §2.2 / A18: 7 sets on [−0.75, 0.75], width 0.25.
+FIRST_ORDER_BASIS = FuzzyBasis1D(GaussianPartition.evenly_spaced(-0.75, 0.75, 7, 0.25))

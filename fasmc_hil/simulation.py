@@ -1,0 +1,634 @@
+"""Offline simulator: the paper's conditions (default) and HIL conditions, one jitted loop per system.
+
+API summary
+-----------
+Pendulum (cart-pole plant of ``plant_emulator.dynamics``, controller u3..u8 of ``fasmc_hil.controllers``)::
+
+    from fasmc_hil.controllers import make_pendulum_controller
+    from fasmc_hil.simulation import SimulationSettings, simulate_pendulum, simulate_pendulum_batch
+
+    ctrl = make_pendulum_controller("u7")                      # preset s3.3; overrides={"beta2": 10.0} ...
+    traj = simulate_pendulum(ctrl, x0=(0.5, 0.8))              # 15 s, dt = 1e-4, Tc = dt, paper conditions
+    traj.t, traj.x1, traj.x2, traj.x_cart, traj.v_cart         # (n,) state at t_k = k·dt, k = 0..n-1
+    traj.u, traj.u_command                                     # (n,) force applied over [t_k, t_k + dt), commanded
+    traj.s, traj.xi2, traj.phi, traj.n_hat, traj.m_hat         # (n,) controller internals in effect at t_k (ZOH)
+    traj.final_state                                           # (4,) state at t_n = duration
+    traj.violated, traj.summary                                # |x1| ≥ δ anywhere?  PendulumSummary of scalars
+    traj.theta_m, traj.theta_n                                 # (49,) adaptive state at the end
+
+    hil = SimulationSettings(control_period_s=1e-3, force_limit_n=100.0, measurement_delay=True,
+                             encoder_counts_per_rev=4096, rate_filter_time_constant_s=0.002)
+    simulate_pendulum(ctrl, (0.5, 0.8), hil)
+    SimulationSettings(noise_std=..., seed=1)                  # white d on ẋ2 (A14), std in rad/s²
+
+    batch = simulate_pendulum_batch(ctrl, x0s)                 # x0s (N, 2) or (N, 4); or a list of N controllers
+    batch.max_abs_x1, batch.violated, batch.final_state ...    # (N,) / (N, 4) summary arrays (PendulumBatch)
+
+First-order benchmark (spec §2)::
+
+    from fasmc_hil.controllers import FirstOrderController
+    from fasmc_hil.params import FirstOrderParams
+    from fasmc_hil.simulation import FirstOrderSettings, simulate_first_order
+    tr = simulate_first_order(FirstOrderController("u1", FirstOrderParams(b_reading="B+g")))
+    tr.t, tr.x, tr.x_d, tr.s, tr.u, tr.theta (n, 7), tr.rho_hat   # 10 s from x(0) = -0.1 at dt = 1e-4
+
+Semantics
+---------
+* The plant integrates with RK4 at ``dt_s``; the controller is sampled every ``control_period_s`` (an integer
+  multiple of dt; None = dt) and its force is held (ZOH) in between; the adaptive laws step with Euler over the
+  control period.
+* HIL options (all off by default = paper): ``force_limit_n`` clips the force that reaches the plant;
+  ``measurement_delay`` feeds the controller the measurement of the previous control sample; with
+  ``encoder_counts_per_rev`` the controller sees the angle rounded to the nearest count and a rate from the
+  backward difference of those angles, low-passed when ``rate_filter_time_constant_s`` is set (exactly as
+  ``fasmc_hil.estimation.RateEstimator``: rate 0 at the first sample, y += (1 − e^{−Tc/τ})(raw − y)).
+* ``noise_std`` > 0 adds white noise d ~ N(0, noise_std²) to ẋ2, drawn every dt and held over the step (added
+  after the RK4 step: x2 += d·dt, x1 += d·dt²/2), reproducibly from ``seed`` (batch row i uses seed + i).
+* A trajectory whose state becomes non-finite stops there: ``summary.diverged`` is set, the rest of the trace
+  is NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from fasmc_hil import first_order_system as fos
+from fasmc_hil.controllers import (
+    FIRST_ORDER_INTERNALS_SIZE,
+    I_M_HAT,
+    I_N_HAT,
+    I_PHI,
+    I_S,
+    I_VIOLATED,
+    I_XI2,
+    J_RHO_HAT,
+    J_S,
+    J_X_D,
+    K_DELTA,
+    N_RULES,
+    PENDULUM_INTERNALS_SIZE,
+    F_B_NOMINAL,
+    F_B_READING,
+    FirstOrderController,
+    PendulumController,
+    first_order_law_step,
+    pendulum_law_step,
+)
+from plant_emulator.dynamics import CartPoleParams, rk4_components
+
+# ---------------------------------------------------------------------------------------------------------------
+# Settings
+# ---------------------------------------------------------------------------------------------------------------
+
+
+class SimulationSettings(BaseModel):
+    """Horizon, integration step and HIL conditions of a pendulum simulation (defaults: the paper's)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    duration_s: float = Field(15.0, gt=0.0, le=3600.0)
+    dt_s: float = Field(1e-4, gt=0.0, le=0.01, description="RK4 step of the plant")
+    control_period_s: float | None = Field(None, gt=0.0, le=1.0, description="Tc = k·dt; None: Tc = dt")
+    force_limit_n: float | None = Field(None, gt=0.0, description="|force reaching the plant| ≤ limit; None: none")
+    measurement_delay: bool = Field(False, description="controller sees the previous control sample's measurement")
+    encoder_counts_per_rev: int | None = Field(None, ge=4, le=1 << 30, description="angle quantisation; None: exact")
+    rate_filter_time_constant_s: float | None = Field(
+        None, gt=0.0, le=10.0, description="low-pass of the differenced rate (needs encoder_counts_per_rev)"
+    )
+    noise_std: float = Field(0.0, ge=0.0, le=1e6, description="std of the white noise d on ẋ2 (rad/s²)")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+    @model_validator(mode="after")
+    def _check(self) -> SimulationSettings:
+        ratio = self.control_steps
+        if self.control_period_s is not None and not math.isclose(ratio * self.dt_s, self.control_period_s, rel_tol=1e-9):
+            raise ValueError(
+                f"control_period_s = {self.control_period_s} must be an integer multiple of dt_s = {self.dt_s}"
+            )
+        if self.rate_filter_time_constant_s is not None and self.encoder_counts_per_rev is None:
+            raise ValueError("rate_filter_time_constant_s needs encoder_counts_per_rev (it filters the differenced angle)")
+        if self.n_steps < 1:
+            raise ValueError(f"duration_s = {self.duration_s} is shorter than one step dt_s = {self.dt_s}")
+        return self
+
+    @property
+    def control_steps(self) -> int:
+        """k = Tc / dt."""
+        return 1 if self.control_period_s is None else max(1, round(self.control_period_s / self.dt_s))
+
+    @property
+    def n_steps(self) -> int:
+        return round(self.duration_s / self.dt_s)
+
+
+class FirstOrderSettings(BaseModel):
+    """Horizon, step and initial state of the first-order benchmark (spec §2.1, A19, A22)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    duration_s: float = Field(10.0, gt=0.0, le=3600.0)
+    dt_s: float = Field(1e-4, gt=0.0, le=0.01)
+    x0: float = Field(-0.1, ge=-100.0, le=100.0)
+
+    @property
+    def n_steps(self) -> int:
+        return max(1, round(self.duration_s / self.dt_s))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Packed options, trace and summary layouts of the jitted loop
+# ---------------------------------------------------------------------------------------------------------------
+
+O_DT, O_N_STEPS, O_CONTROL_STEPS, O_FORCE_LIMIT, O_DELAY, O_COUNTS, O_RATE_TAU, O_NOISE, O_SEED = range(9)
+N_OPTIONS = 9
+
+TRACE_FIELDS = ("x1", "x2", "x_cart", "v_cart", "u", "u_command", "s", "xi2", "phi", "n_hat", "m_hat")
+N_TRACE = len(TRACE_FIELDS)
+
+SUMMARY_FIELDS = (
+    "max_abs_x1",  # max |x1| over every state including the final one (rad)
+    "peak_abs_u",  # max |applied force| (N)
+    "peak_abs_u_command",  # max |commanded force| (N)
+    "rms_u",  # rms of the applied force (N)
+    "violated",  # 1.0 if |x1| ≥ δ at any state
+    "first_violation_s",  # first t with |x1| ≥ δ, NaN if none
+    "settle_0p1_s",  # time after which |x1| ≤ 0.1 for good, NaN if |x1| > 0.1 at the end
+    "settle_1em3_s",  # the same for 1e-3
+    "final_x1",
+    "final_x2",
+    "final_x_cart",
+    "final_v_cart",
+    "max_abs_x_cart",  # (m)
+    "min_n_hat",  # smallest n̂ of any controller sample (NaN for u5/u6)
+    "diverged",  # 1.0 if the state became non-finite
+)
+N_SUMMARY = len(SUMMARY_FIELDS)
+(
+    Y_MAX_ABS_X1,
+    Y_PEAK_U,
+    Y_PEAK_U_CMD,
+    Y_RMS_U,
+    Y_VIOLATED,
+    Y_FIRST_VIOLATION,
+    Y_SETTLE_0P1,
+    Y_SETTLE_1EM3,
+    Y_FINAL_X1,
+    Y_FINAL_X2,
+    Y_FINAL_XC,
+    Y_FINAL_VC,
+    Y_MAX_ABS_XC,
+    Y_MIN_N_HAT,
+    Y_DIVERGED,
+) = range(N_SUMMARY)
+
+
+def _pack_options(settings: SimulationSettings) -> np.ndarray:
+    o = np.zeros(N_OPTIONS)
+    o[O_DT] = settings.dt_s
+    o[O_N_STEPS] = settings.n_steps
+    o[O_CONTROL_STEPS] = settings.control_steps
+    o[O_FORCE_LIMIT] = math.inf if settings.force_limit_n is None else settings.force_limit_n
+    o[O_DELAY] = 1.0 if settings.measurement_delay else 0.0
+    o[O_COUNTS] = 0.0 if settings.encoder_counts_per_rev is None else settings.encoder_counts_per_rev
+    o[O_RATE_TAU] = 0.0 if settings.rate_filter_time_constant_s is None else settings.rate_filter_time_constant_s
+    o[O_NOISE] = settings.noise_std
+    o[O_SEED] = settings.seed
+    return o
+
+
+@njit(cache=True)
+def _pendulum_loop(
+    p_ctrl: np.ndarray,
+    ctrl_state: np.ndarray,
+    p_plant: np.ndarray,
+    x0: np.ndarray,
+    opts: np.ndarray,
+    trace: np.ndarray,
+    summary: np.ndarray,
+) -> None:
+    """Closed loop of one trajectory: controller kernel sampled every k steps (ZOH), RK4 plant at dt.
+
+    Writes the trace rows (when trace has n rows; pass a (0, N_TRACE) array to skip) and the summary; adapts
+    ctrl_state in place.
+    """
+    dt = opts[O_DT]
+    n = int(opts[O_N_STEPS])
+    every = int(opts[O_CONTROL_STEPS])
+    tc = dt * every
+    limit = opts[O_FORCE_LIMIT]
+    delayed = opts[O_DELAY] != 0.0
+    counts = opts[O_COUNTS]
+    rate_tau = opts[O_RATE_TAU]
+    noise = opts[O_NOISE]
+    record = trace.shape[0] > 0
+    delta = p_ctrl[K_DELTA]
+    if noise > 0.0:
+        np.random.seed(int(opts[O_SEED]))
+    angle_step = 2.0 * math.pi / counts if counts > 0.0 else 0.0
+    rate_alpha = -math.expm1(-tc / rate_tau) if rate_tau > 0.0 else 1.0
+
+    internals = np.empty(PENDULUM_INTERNALS_SIZE)
+    internals[:] = math.nan
+    internals[I_VIOLATED] = 0.0
+    phi, phi_dot, x, x_dot = x0[0], x0[1], x0[2], x0[3]
+    u = 0.0
+    u_cmd = 0.0
+    previous_angle = 0.0
+    rate_estimate = 0.0
+    held_x1 = 0.0
+    held_x2 = 0.0
+
+    max_abs_x1 = 0.0
+    peak_u = 0.0
+    peak_u_cmd = 0.0
+    sum_u2 = 0.0
+    max_abs_xc = 0.0
+    min_n_hat = math.inf
+    first_violation = math.nan
+    last_above_0p1 = -1
+    last_above_1em3 = -1
+    diverged = False
+    steps_done = 0
+    for k in range(n):
+        a1 = abs(phi)
+        max_abs_x1 = max(max_abs_x1, a1)
+        max_abs_xc = max(max_abs_xc, abs(x))
+        if a1 >= delta and math.isnan(first_violation):
+            first_violation = k * dt
+        if a1 > 0.1:
+            last_above_0p1 = k
+        if a1 > 1e-3:
+            last_above_1em3 = k
+        if k % every == 0:
+            if counts > 0.0:
+                measured_x1 = np.rint(phi / angle_step) * angle_step
+                if k > 0:
+                    rate_estimate += rate_alpha * ((measured_x1 - previous_angle) / tc - rate_estimate)
+                previous_angle = measured_x1
+                measured_x2 = rate_estimate
+            else:
+                measured_x1 = phi
+                measured_x2 = phi_dot
+            if delayed and k > 0:
+                used_x1, used_x2 = held_x1, held_x2
+            else:
+                used_x1, used_x2 = measured_x1, measured_x2
+            held_x1, held_x2 = measured_x1, measured_x2
+            u_cmd = pendulum_law_step(p_ctrl, ctrl_state, used_x1, used_x2, tc, internals)
+            u = min(max(u_cmd, -limit), limit)
+            min_n_hat = min(min_n_hat, internals[I_N_HAT])
+        peak_u = max(peak_u, abs(u))
+        peak_u_cmd = max(peak_u_cmd, abs(u_cmd))
+        sum_u2 += u * u
+        if record:
+            row = trace[k]
+            row[0] = phi
+            row[1] = phi_dot
+            row[2] = x
+            row[3] = x_dot
+            row[4] = u
+            row[5] = u_cmd
+            row[6] = internals[I_S]
+            row[7] = internals[I_XI2]
+            row[8] = internals[I_PHI]
+            row[9] = internals[I_N_HAT]
+            row[10] = internals[I_M_HAT]
+        phi, phi_dot, x, x_dot = rk4_components(phi, phi_dot, x, x_dot, u, dt, p_plant)
+        if noise > 0.0:
+            d = noise * np.random.standard_normal()
+            phi += 0.5 * d * dt * dt
+            phi_dot += d * dt
+        steps_done = k + 1
+        if not (math.isfinite(phi) and math.isfinite(phi_dot) and math.isfinite(x) and math.isfinite(x_dot)):
+            diverged = True
+            break
+    if diverged:
+        if record:
+            trace[steps_done:, :] = math.nan
+    else:
+        a1 = abs(phi)
+        max_abs_x1 = max(max_abs_x1, a1)
+        max_abs_xc = max(max_abs_xc, abs(x))
+        if a1 >= delta and math.isnan(first_violation):
+            first_violation = n * dt
+        if a1 > 0.1:
+            last_above_0p1 = n
+        if a1 > 1e-3:
+            last_above_1em3 = n
+    summary[Y_MAX_ABS_X1] = max_abs_x1
+    summary[Y_PEAK_U] = peak_u
+    summary[Y_PEAK_U_CMD] = peak_u_cmd
+    summary[Y_RMS_U] = math.sqrt(sum_u2 / max(steps_done, 1))
+    summary[Y_VIOLATED] = 0.0 if math.isnan(first_violation) else 1.0
+    summary[Y_FIRST_VIOLATION] = first_violation
+    summary[Y_SETTLE_0P1] = math.nan if (diverged or last_above_0p1 == n) else (last_above_0p1 + 1) * dt
+    summary[Y_SETTLE_1EM3] = math.nan if (diverged or last_above_1em3 == n) else (last_above_1em3 + 1) * dt
+    summary[Y_FINAL_X1] = phi
+    summary[Y_FINAL_X2] = phi_dot
+    summary[Y_FINAL_XC] = x
+    summary[Y_FINAL_VC] = x_dot
+    summary[Y_MAX_ABS_XC] = max_abs_xc
+    summary[Y_MIN_N_HAT] = math.nan if math.isinf(min_n_hat) else min_n_hat
+    summary[Y_DIVERGED] = 1.0 if diverged else 0.0
+
+
+@njit(cache=True, parallel=True)
+def _pendulum_batch(
+    p_ctrl: np.ndarray,
+    ctrl_state0: np.ndarray,
+    p_plant: np.ndarray,
+    x0s: np.ndarray,
+    opts: np.ndarray,
+    final_ctrl_state: np.ndarray,
+    summaries: np.ndarray,
+) -> None:
+    """Row i: ``_pendulum_loop`` with controller row i from state row i, noise seed opts[O_SEED] + i (prange)."""
+    for i in prange(x0s.shape[0]):
+        row_opts = opts.copy()
+        row_opts[O_SEED] = opts[O_SEED] + i
+        state = ctrl_state0[i].copy()
+        _pendulum_loop(p_ctrl[i], state, p_plant, x0s[i], row_opts, np.empty((0, N_TRACE)), summaries[i])
+        final_ctrl_state[i, :] = state
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Results
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PendulumSummary:
+    """Scalar figures of one pendulum trajectory (see SUMMARY_FIELDS for the definitions)."""
+
+    max_abs_x1: float
+    peak_abs_u: float
+    peak_abs_u_command: float
+    rms_u: float
+    violated: bool
+    first_violation_s: float
+    settle_0p1_s: float
+    settle_1em3_s: float
+    final_x1: float
+    final_x2: float
+    final_x_cart: float
+    final_v_cart: float
+    max_abs_x_cart: float
+    min_n_hat: float
+    diverged: bool
+
+    @classmethod
+    def from_row(cls, row: np.ndarray) -> PendulumSummary:
+        values = {name: float(v) for name, v in zip(SUMMARY_FIELDS, row)}
+        values["violated"] = bool(values["violated"])
+        values["diverged"] = bool(values["diverged"])
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class PendulumTrajectory:
+    """Full-resolution trace of one pendulum simulation: sample k is the state at t_k = k·dt and the force applied
+    over [t_k, t_k + dt) with the controller internals in effect then; ``final_state`` is the state at t_n."""
+
+    controller: str
+    settings: SimulationSettings
+    t: np.ndarray
+    x1: np.ndarray
+    x2: np.ndarray
+    x_cart: np.ndarray
+    v_cart: np.ndarray
+    u: np.ndarray
+    u_command: np.ndarray
+    s: np.ndarray
+    xi2: np.ndarray
+    phi: np.ndarray
+    n_hat: np.ndarray
+    m_hat: np.ndarray
+    final_state: np.ndarray
+    theta_m: np.ndarray
+    theta_n: np.ndarray
+    delta_rad: float
+    summary: PendulumSummary
+
+    @property
+    def violated(self) -> bool:
+        """True if |x1| ≥ δ at any state of the trajectory (the output constraint was crossed)."""
+        return self.summary.violated
+
+
+@dataclass(frozen=True)
+class PendulumBatch:
+    """Summary arrays of N trajectories, one entry (row) per trajectory; field meanings as in PendulumSummary."""
+
+    x0: np.ndarray  # (N, 4)
+    max_abs_x1: np.ndarray
+    peak_abs_u: np.ndarray
+    peak_abs_u_command: np.ndarray
+    rms_u: np.ndarray
+    violated: np.ndarray  # bool
+    first_violation_s: np.ndarray
+    settle_0p1_s: np.ndarray
+    settle_1em3_s: np.ndarray
+    final_state: np.ndarray  # (N, 4)
+    max_abs_x_cart: np.ndarray
+    min_n_hat: np.ndarray
+    diverged: np.ndarray  # bool
+    theta_m: np.ndarray  # (N, 49) at the end
+    theta_n: np.ndarray  # (N, 49)
+    table: np.ndarray  # (N, len(SUMMARY_FIELDS)): every summary figure, columns in SUMMARY_FIELDS order
+
+    def summary(self, i: int) -> PendulumSummary:
+        """Row i as a PendulumSummary."""
+        return PendulumSummary.from_row(self.table[i])
+
+
+@dataclass(frozen=True)
+class FirstOrderTrajectory:
+    """First-order benchmark trace: sample k at t_k = k·dt (u applied over [t_k, t_k + dt), θ and ρ̂ before the
+    update of step k); ``final_x`` is x at t_n."""
+
+    controller: str
+    b_reading: str
+    t: np.ndarray
+    x: np.ndarray
+    x_d: np.ndarray
+    s: np.ndarray
+    u: np.ndarray
+    theta: np.ndarray  # (n, 7); u2/u2yh: constant θ(0)
+    rho_hat: np.ndarray  # (n,); NaN for u2/u2yh
+    final_x: float
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Entry points
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _initial_plant_state(x0: Sequence[float], cart0: Sequence[float]) -> np.ndarray:
+    if len(x0) != 2 or len(cart0) != 2:
+        raise ValueError(f"x0 must be (x1_rad, x2_rad_s) and cart0 (x_m, v_m_s), got x0={x0!r}, cart0={cart0!r}")
+    state = np.array([x0[0], x0[1], cart0[0], cart0[1]], dtype=np.float64)
+    if not np.all(np.isfinite(state)):
+        raise ValueError(f"x0: the initial state must be finite, got {state}")
+    return state
+
+
+def _check_inside(x1: np.ndarray, delta_rad: float) -> None:
+    bad = np.nonzero(~(np.abs(x1) < delta_rad))[0]
+    if bad.size:
+        raise ValueError(f"x0: |x1(0)| must be < δ = {delta_rad} (row(s) {bad[:5].tolist()}, x1 = {x1[bad[:5]]})")
+
+
+def simulate_pendulum(
+    controller: PendulumController,
+    x0: Sequence[float] = (0.5, 0.8),
+    settings: SimulationSettings | None = None,
+    plant: CartPoleParams | None = None,
+    cart0: Sequence[float] = (0.0, 0.0),
+) -> PendulumTrajectory:
+    """One closed-loop trajectory from (x1, x2)(0) = x0 with the cart at cart0 (default: at rest at 0).
+
+    The controller starts from its reset state (the object itself is not modified); the plant defaults to the
+    controller's model (``controller.plant``).
+    """
+    settings = settings or SimulationSettings()
+    plant = plant or controller.plant
+    state0 = _initial_plant_state(x0, cart0)
+    delta = controller.params.delta_rad
+    _check_inside(state0[:1], delta)
+    n = settings.n_steps
+    trace = np.empty((n, N_TRACE))
+    summary = np.empty(N_SUMMARY)
+    ctrl_state = controller.initial_state()
+    _pendulum_loop(
+        controller.packed, ctrl_state, plant.as_array(), state0, _pack_options(settings), trace, summary
+    )
+    columns = {name: np.ascontiguousarray(trace[:, i]) for i, name in enumerate(TRACE_FIELDS)}
+    return PendulumTrajectory(
+        controller=controller.name,
+        settings=settings,
+        t=np.arange(n) * settings.dt_s,
+        **columns,
+        final_state=summary[Y_FINAL_X1 : Y_FINAL_VC + 1].copy(),
+        theta_m=ctrl_state[:N_RULES].copy(),
+        theta_n=ctrl_state[N_RULES:].copy(),
+        delta_rad=delta,
+        summary=PendulumSummary.from_row(summary),
+    )
+
+
+def simulate_pendulum_batch(
+    controller: PendulumController | Sequence[PendulumController],
+    x0s: np.ndarray,
+    settings: SimulationSettings | None = None,
+    plant: CartPoleParams | None = None,
+) -> PendulumBatch:
+    """N trajectories advanced in parallel (numba prange over rows), summaries only.
+
+    ``x0s`` is (N, 2) (cart at rest at 0) or (N, 4); ``controller`` is one controller for every row or a sequence
+    of N controllers (e.g. a parameter sweep). Row i of the noise uses seed ``settings.seed + i``.
+    """
+    settings = settings or SimulationSettings()
+    x0s = np.atleast_2d(np.asarray(x0s, dtype=np.float64))
+    if x0s.ndim != 2 or x0s.shape[1] not in (2, 4) or not np.all(np.isfinite(x0s)):
+        raise ValueError(f"x0s must be a finite (N, 2) or (N, 4) array, got shape {x0s.shape}")
+    if x0s.shape[1] == 2:
+        x0s = np.hstack([x0s, np.zeros((x0s.shape[0], 2))])
+    count = x0s.shape[0]
+    controllers = [controller] * count if isinstance(controller, PendulumController) else list(controller)
+    if len(controllers) != count:
+        raise ValueError(f"controller: got {len(controllers)} controllers for {count} initial states")
+    plant = plant or controllers[0].plant
+    for c in controllers:
+        _check_inside(x0s[:, 0], c.params.delta_rad)
+    p_ctrl = np.stack([c.packed for c in controllers])
+    if len({c.packed.size for c in controllers}) != 1:
+        raise ValueError("controller: all controllers of a batch must have the same packed layout")
+    states = np.stack([c.initial_state() for c in controllers])
+    summaries = np.empty((count, N_SUMMARY))
+    final_states = np.empty_like(states)
+    _pendulum_batch(p_ctrl, states, plant.as_array(), x0s, _pack_options(settings), final_states, summaries)
+    col = {name: summaries[:, i].copy() for i, name in enumerate(SUMMARY_FIELDS)}
+    return PendulumBatch(
+        x0=x0s,
+        max_abs_x1=col["max_abs_x1"],
+        peak_abs_u=col["peak_abs_u"],
+        peak_abs_u_command=col["peak_abs_u_command"],
+        rms_u=col["rms_u"],
+        violated=col["violated"] != 0.0,
+        first_violation_s=col["first_violation_s"],
+        settle_0p1_s=col["settle_0p1_s"],
+        settle_1em3_s=col["settle_1em3_s"],
+        final_state=summaries[:, Y_FINAL_X1 : Y_FINAL_VC + 1].copy(),
+        max_abs_x_cart=col["max_abs_x_cart"],
+        min_n_hat=col["min_n_hat"],
+        diverged=col["diverged"] != 0.0,
+        theta_m=final_states[:, :N_RULES].copy(),
+        theta_n=final_states[:, N_RULES:].copy(),
+        table=summaries,
+    )
+
+
+@njit(cache=True)
+def _first_order_rk4(t: float, x: float, u: float, dt: float, b_nominal: float, b_reading: int) -> float:
+    """One RK4 step of ẋ = f(t, x) + b(x) u with u held."""
+    h = 0.5 * dt
+    k1 = fos.drift(t, x) + fos.input_gain(x, b_nominal, b_reading) * u
+    x2 = x + h * k1
+    k2 = fos.drift(t + h, x2) + fos.input_gain(x2, b_nominal, b_reading) * u
+    x3 = x + h * k2
+    k3 = fos.drift(t + h, x3) + fos.input_gain(x3, b_nominal, b_reading) * u
+    x4 = x + dt * k3
+    k4 = fos.drift(t + dt, x4) + fos.input_gain(x4, b_nominal, b_reading) * u
+    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@njit(cache=True)
+def _first_order_loop(
+    p: np.ndarray, state: np.ndarray, x0: float, dt: float, trace: np.ndarray, theta_trace: np.ndarray
+) -> float:
+    """Closed loop of the first-order benchmark; trace rows [x, x_d, s, u, ρ̂]; returns the final x."""
+    internals = np.empty(FIRST_ORDER_INTERNALS_SIZE)
+    b_nominal = p[F_B_NOMINAL]
+    b_reading = int(p[F_B_READING])
+    n_theta = theta_trace.shape[1]
+    x = x0
+    for k in range(trace.shape[0]):
+        t = k * dt
+        theta_trace[k, :] = state[:n_theta]
+        u = first_order_law_step(p, state, t, x, dt, internals)
+        trace[k, 0] = x
+        trace[k, 1] = internals[J_X_D]
+        trace[k, 2] = internals[J_S]
+        trace[k, 3] = u
+        trace[k, 4] = internals[J_RHO_HAT]
+        x = _first_order_rk4(t, x, u, dt, b_nominal, b_reading)
+    return x
+
+
+def simulate_first_order(
+    controller: FirstOrderController, settings: FirstOrderSettings | None = None
+) -> FirstOrderTrajectory:
+    """u1 / u2 / u2yh on ẋ = f + b u (b per ``controller.params.b_reading``), from the controller's reset state."""
+    settings = settings or FirstOrderSettings()
+    n = settings.n_steps
+    trace = np.empty((n, 5))
+    theta = np.empty((n, controller.theta.size))
+    final_x = _first_order_loop(controller.packed, controller.initial_state(), settings.x0, settings.dt_s, trace, theta)
+    return FirstOrderTrajectory(
+        controller=controller.name,
+        b_reading=controller.params.b_reading,
+        t=np.arange(n) * settings.dt_s,
+        x=trace[:, 0].copy(),
+        x_d=trace[:, 1].copy(),
+        s=trace[:, 2].copy(),
+        u=trace[:, 3].copy(),
+        theta=theta,
+        rho_hat=trace[:, 4].copy(),
+        final_x=float(final_x),
+    )
