@@ -1,0 +1,143 @@
+"""The FastAPI application: `create_app(settings)` wires store, worker manager, fan-out, metrics and routes."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
+from prometheus_client import CollectorRegistry
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from api.fanout import Fanout
+from api.manager import WorkerManager
+from api.observability import HttpMetrics, RunObserver
+from api.problems import install_problem_handlers, problem_response
+from api.routes import router, runs
+from api.settings import ApiSettings
+from api.store import RunStore
+
+STATIC_DIR = Path(__file__).with_name("static")
+INTERRUPTED_REASON = "the service stopped while this run was active; its worker was lost (data kept)"
+
+
+class BodySizeLimit:
+    """Answer 413 (problem+json) to any request body larger than `max_bytes`, declared or streamed.
+
+    The body is read here, at most `max_bytes`, and replayed to the app, so no handler ever sees a huge body.
+    (FastAPI's own max_body_size answers in plain text or plain JSON, not problem+json.)
+    """
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope["headers"]).get(b"content-length")
+        if declared is not None and (not declared.isdigit() or int(declared) > self.max_bytes):
+            await self._too_large(scope, receive, send)
+            return
+        chunks: list[bytes] = []
+        size, more = 0, True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":
+                return  # the client went away
+            chunks.append(message.get("body", b""))
+            size += len(chunks[-1])
+            more = message.get("more_body", False)
+            if size > self.max_bytes:
+                await self._too_large(scope, receive, send)
+                return
+        replayed = False
+
+        async def replay() -> Message:
+            nonlocal replayed
+            if replayed:
+                return await receive()
+            replayed = True
+            return {"type": "http.request", "body": b"".join(chunks), "more_body": False}
+
+        await self.app(scope, replay, send)
+
+    async def _too_large(self, scope: Scope, receive: Receive, send: Send) -> None:
+        detail = f"request body larger than {self.max_bytes} bytes"
+        response = problem_response(413, detail, scope.get("path"), "body-too-large", {"Connection": "close"})
+        await response(scope, receive, send)
+
+
+class RequestMetrics:
+    """Count and time every HTTP request by method, route template and status."""
+
+    def __init__(self, app: ASGIApp, metrics: HttpMetrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = 500
+
+        async def send_and_note(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_and_note)
+        finally:
+            route = scope.get("route")
+            template = getattr(route, "path", "unmatched") if route is not None else "unmatched"
+            self.metrics.observe(scope["method"], template, status, time.perf_counter() - started)
+
+
+def create_app(settings: ApiSettings | None = None) -> FastAPI:
+    """Build the service. Runs still recorded as active from a previous life are marked failed at startup."""
+    settings = settings or ApiSettings()
+    store = RunStore(settings.db_path)
+    registry = CollectorRegistry()
+    observer = RunObserver(store.count_by_state)
+    registry.register(observer)
+    fanout = Fanout()
+    manager = WorkerManager(store, settings.runs_dir, fanout, observer, settings.stream_max_rate_hz)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        store.fail_interrupted(INTERRUPTED_REASON)
+        yield
+        manager.shutdown(settings.stop_grace_s)
+        store.close()
+
+    app = FastAPI(
+        title="fasmc-hil",
+        version="0.1.0",
+        summary="Start, stop, stream and keep hardware-in-the-loop runs of the FASMC pendulum controllers",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.store = store
+    app.state.manager = manager
+    app.state.fanout = fanout
+    app.state.registry = registry
+    install_problem_handlers(app)
+    app.include_router(runs)
+    app.include_router(router)
+
+    @app.get("/", include_in_schema=False)
+    def dashboard() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestMetrics, metrics=HttpMetrics(registry))
+    return app

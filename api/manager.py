@@ -1,0 +1,200 @@
+"""Worker manager (service side): one spawned process per run, a reader thread per process.
+
+The reader thread turns the worker's messages into store updates, Prometheus figures and SSE events. Nothing
+here runs in the web server's event loop; routes call `start` and `stop` from the thread pool.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import queue as queue_module
+import threading
+import uuid
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from api.fanout import END_EVENT, Decimator, Fanout
+from api.observability import RunObserver
+from api.states import FINAL_STATES
+from api.store import RunRecord, RunStore
+from api.worker import STOP_MESSAGE, run_worker
+from fasmc_hil.config import RunConfig
+
+_SPAWN = multiprocessing.get_context("spawn")
+_POLL_S = 0.5
+
+
+def bus_key(config: RunConfig) -> str:
+    """The CAN channel a run occupies: at most one active run per key."""
+    return f"{config.bus.interface}:{config.bus.channel}"
+
+
+@dataclass(eq=False)
+class _ActiveRun:
+    run_id: str
+    process: Any  # multiprocessing.context.SpawnProcess
+    stop_writer: Connection
+    events: Any  # multiprocessing.Queue
+    decimator: Decimator
+    running: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def request_stop(self) -> None:
+        with self.lock:
+            try:
+                self.stop_writer.send(STOP_MESSAGE)
+            except (OSError, ValueError):  # the worker has already gone; its reader thread records why
+                pass
+
+
+class WorkerManager:
+    """Starts, stops and follows the worker processes of the active runs."""
+
+    def __init__(
+        self, store: RunStore, runs_dir: Path, fanout: Fanout, observer: RunObserver, stream_max_rate_hz: float
+    ) -> None:
+        self._store = store
+        self._runs_dir = runs_dir
+        self._fanout = fanout
+        self._observer = observer
+        self._stream_max_rate_hz = stream_max_rate_hz
+        self._lock = threading.Lock()
+        self._active: dict[str, _ActiveRun] = {}
+        self._readers: list[threading.Thread] = []
+
+    def start(self, config: RunConfig) -> RunRecord:
+        """Record a queued run (BusBusy if its channel is taken) and launch its worker process."""
+        run_id = uuid.uuid4().hex
+        run_dir = (self._runs_dir / run_id).resolve()
+        record = self._store.create(run_id, bus_key(config), config.model_dump(mode="json"), run_dir)
+        self._publish_state(run_id, "queued", "accepted")
+        stop_reader, stop_writer = _SPAWN.Pipe(duplex=False)
+        events = _SPAWN.Queue()
+        process = _SPAWN.Process(
+            target=run_worker,
+            args=(config.model_dump_json(), str(run_dir), stop_reader, events),
+            name=f"fasmc-run-{run_id[:8]}",
+        )
+        try:
+            process.start()
+        except Exception as exc:
+            self._finish(run_id, "failed", f"worker process could not start: {exc}", fault_reason=str(exc))
+            raise
+        finally:
+            stop_reader.close()
+        active = _ActiveRun(run_id, process, stop_writer, events, Decimator(self._stream_max_rate_hz))
+        with self._lock:
+            self._active[run_id] = active
+        self._advance(run_id, "starting", f"worker process {process.pid} started")
+        reader = threading.Thread(target=self._follow, args=(active,), name=f"reader-{run_id[:8]}", daemon=True)
+        with self._lock:
+            self._readers = [thread for thread in self._readers if thread.is_alive()] + [reader]
+        reader.start()
+        return self._store.get(run_id) or record
+
+    def stop(self, run_id: str) -> RunRecord | None:
+        """Ask an active run for a controlled stop; a finished run is returned unchanged (idempotent)."""
+        with self._lock:
+            active = self._active.get(run_id)
+        if active is not None:
+            active.request_stop()
+            self._advance(run_id, "stopping", "stop requested")
+        return self._store.get(run_id)
+
+    def active_run_ids(self) -> list[str]:
+        with self._lock:
+            return list(self._active)
+
+    def shutdown(self, grace_s: float) -> None:
+        """Stop every active run in a controlled way and wait for the workers (terminated after `grace_s`)."""
+        with self._lock:
+            actives = list(self._active.values())
+            readers = list(self._readers)
+        for active in actives:
+            active.request_stop()
+            self._advance(active.run_id, "stopping", "service shutting down")
+        for active in actives:
+            active.process.join(grace_s)
+            if active.process.is_alive():
+                active.process.terminate()
+        for reader in readers:
+            reader.join(grace_s)
+
+    # --- reader thread -------------------------------------------------------------------------------------
+
+    def _follow(self, active: _ActiveRun) -> None:
+        """Relay the worker's messages until its result arrives or the process is gone."""
+        finished = False
+        try:
+            while not finished:
+                try:
+                    message = active.events.get(timeout=_POLL_S)
+                except queue_module.Empty:
+                    if active.process.is_alive():
+                        continue
+                    try:  # the process has exited: take what it managed to send
+                        message = active.events.get(timeout=_POLL_S)
+                    except queue_module.Empty:
+                        break
+                finished = self._handle(active, message)
+            active.process.join(_POLL_S * 10)
+            if not finished:
+                code = active.process.exitcode
+                self._finish(active.run_id, "failed", f"worker process exited with code {code} before a result")
+        finally:
+            with self._lock:
+                self._active.pop(active.run_id, None)
+            active.stop_writer.close()
+            active.events.close()
+            self._observer.run_ended(active.run_id)
+
+    def _handle(self, active: _ActiveRun, message: tuple) -> bool:
+        """Apply one worker message; True when it was the last one."""
+        kind, *payload = message
+        if kind in ("state", "telemetry", "metrics") and not active.running:
+            active.running = True
+            self._advance(active.run_id, "running", "run loop reporting")
+        if kind == "state":
+            state, reason = payload
+            self._store.record_safety_state(active.run_id, state, reason)
+            self._fanout.publish(
+                active.run_id, {"event": "state", "data": {"scope": "safety", "state": state, "reason": reason}}
+            )
+        elif kind == "telemetry":
+            (sample,) = payload
+            if active.decimator.admit(float(sample.get("t", 0.0))):
+                self._fanout.publish(active.run_id, {"event": "telemetry", "data": sample})
+        elif kind == "metrics":
+            (snapshot,) = payload
+            self._store.set_metrics(active.run_id, snapshot)
+            self._observer.snapshot(active.run_id, snapshot)
+            self._fanout.publish(active.run_id, {"event": "metrics", "data": snapshot})
+        elif kind == "result":
+            (metrics,) = payload
+            self._store.set_metrics(active.run_id, metrics)
+            self._observer.snapshot(active.run_id, metrics)
+            outcome = str(metrics.get("outcome", "failed"))
+            state = outcome if outcome in FINAL_STATES else "failed"
+            reason = str(metrics.get("outcome_reason") or f"run {outcome}")
+            self._finish(active.run_id, state, reason, fault_reason=metrics.get("fault_reason"))
+            return True
+        elif kind == "error":
+            (text,) = payload
+            self._finish(active.run_id, "failed", text, fault_reason=text)
+            return True
+        return False
+
+    def _advance(self, run_id: str, state: str, reason: str, fault_reason: str | None = None) -> None:
+        if self._store.advance(run_id, state, reason, fault_reason):
+            self._publish_state(run_id, state, reason)
+
+    def _publish_state(self, run_id: str, state: str, reason: str) -> None:
+        self._fanout.publish(run_id, {"event": "state", "data": {"scope": "run", "state": state, "reason": reason}})
+
+    def _finish(self, run_id: str, state: str, reason: str, fault_reason: str | None = None) -> None:
+        self._advance(run_id, state, reason, fault_reason)
+        record = self._store.get(run_id)
+        final_state = record.state if record else state
+        self._fanout.publish(run_id, {"event": END_EVENT, "data": {"state": final_state}})
