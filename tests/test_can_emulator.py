@@ -1,0 +1,254 @@
+"""The plant emulator over python-can's in-process `virtual` bus: the real emulator in a thread, a small
+controller stand-in on the other end of the bus (frames built with the project's codec)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+import pytest
+from cantools.autosar.end_to_end import apply_profile2_crc
+
+from fasmc_hil.config import EmulatorConfig, FaultInjectionConfig, RunConfig
+from fasmc_hil.protocol import (
+    Codec,
+    DriveStatus,
+    EncoderFeedback,
+    FaultCode,
+    ForceCommand,
+    NodeState,
+    QuickStop,
+    QuickStopSource,
+    next_alive_counter,
+)
+from fasmc_hil.protocol.scaling import pole_rad_to_counts
+from plant_emulator.dynamics import CartPoleParams
+from plant_emulator.emulator import EmulatorSettings, PlantEmulator
+from plant_emulator.faults import disturbance_force_n, end_stop_impact
+
+_channels = itertools.count()
+
+
+@dataclass
+class ControllerStandIn:
+    """Sends force commands with a proper alive counter and collects the emulator's frames."""
+
+    bus: can.BusABC
+    codec: Codec
+    counter: int = 0
+    received: list = field(default_factory=list)
+
+    def send(self, force_n: float, enable: bool, fault_reset: bool = False) -> None:
+        self.bus.send(self.codec.encode(ForceCommand(force_n, enable, fault_reset, self.counter)))
+        self.counter = next_alive_counter(self.counter)
+
+    def listen(self, duration_s: float) -> list:
+        end = time.monotonic() + duration_s
+        frames = []
+        while (left := end - time.monotonic()) > 0:
+            msg = self.bus.recv(timeout=left)
+            if msg is not None:
+                frames.append((time.monotonic(), self.codec.decode(msg)))
+        self.received += frames
+        return frames
+
+    def command(self, duration_s: float, force_n: float, enable: bool, period_s: float = 0.005) -> None:
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            self.send(force_n, enable)
+            self.listen(period_s)
+
+    def enable(self, force_n: float = 0.0) -> None:
+        self.send(0.0, enable=False)
+        self.listen(0.01)
+        self.send(force_n, enable=True)
+        self.listen(0.01)
+
+
+@pytest.fixture
+def rig(request) -> Iterator[tuple[PlantEmulator, ControllerStandIn]]:
+    settings = getattr(request, "param", None) or EmulatorSettings(rate_hz=200.0)
+    channel = f"test-can-emulator-{next(_channels)}"
+    emulator_bus = can.Bus(interface="virtual", channel=channel)
+    controller_bus = can.Bus(interface="virtual", channel=channel)
+    emulator = PlantEmulator(emulator_bus, settings)
+    stop = threading.Event()
+    thread = threading.Thread(target=emulator.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        yield emulator, ControllerStandIn(controller_bus, Codec(settings.bus.node_id))
+        assert thread.is_alive(), "the emulator loop died"
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        emulator_bus.shutdown()
+        controller_bus.shutdown()
+
+
+def _of(frames: list, frame_type: type) -> list:
+    return [f for _, f in frames if isinstance(f, frame_type)]
+
+
+def _wait_for(predicate, timeout_s: float = 1.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.002)
+    return predicate()
+
+
+def test_encoder_frames_come_at_the_loop_rate_and_the_plant_is_held_until_enabled(rig) -> None:
+    emulator, controller = rig
+    controller.listen(0.05)  # let the loop settle
+    frames = controller.listen(1.0)
+    encoder = _of(frames, EncoderFeedback)
+    assert 170 <= len(encoder) <= 205  # 200 Hz for 1 s
+    assert all(next_alive_counter(a.counter) == b.counter for a, b in zip(encoder, encoder[1:]))
+    held = pole_rad_to_counts(0.5, emulator.settings.encoder)
+    assert {f.pole_counts for f in encoder} == {held} and {f.cart_counts for f in encoder} == {0}
+    status = _of(frames, DriveStatus)
+    assert 8 <= len(status) <= 12  # about 10 Hz
+    assert all(s.state is NodeState.DISABLED and s.fault is FaultCode.NONE for s in status)
+    np.testing.assert_array_equal(emulator.plant_state, [0.5, 0.8, 0.0, 0.0])
+
+
+def test_commands_move_the_plant_and_the_watchdog_zeroes_the_force_when_they_stop(rig) -> None:
+    emulator, controller = rig
+    controller.enable(30.0)
+    controller.command(0.2, 30.0, enable=True)
+    assert emulator.drive.state is NodeState.ENABLED and emulator.drive.applied_force_n == 30.0
+    assert emulator.plant_state[3] > 0.5  # the cart accelerates under +30 N
+    last_command_s = time.monotonic()
+    assert _wait_for(lambda: emulator.drive.state is NodeState.FAULT, timeout_s=1.0)
+    tripped_after_s = time.monotonic() - last_command_s
+    timeout_s = emulator.settings.emulator.drive_watchdog_timeout_s
+    assert timeout_s <= tripped_after_s + 0.005 and tripped_after_s < timeout_s + 0.1
+    assert emulator.drive.fault is FaultCode.WATCHDOG and emulator.drive.applied_force_n == 0.0
+    status = _of(controller.listen(0.3), DriveStatus)
+    assert status and all(s.state is NodeState.FAULT and s.fault is FaultCode.WATCHDOG for s in status)
+    assert all(s.applied_force_n == 0.0 for s in status)
+    controller.command(0.1, 30.0, enable=True)  # resuming does not re-enable: the fault is latched
+    assert emulator.drive.state is NodeState.FAULT
+    assert emulator.counters.watchdog_trips == 1
+
+
+def test_malformed_frames_are_counted_and_dropped_and_the_loop_keeps_running(rig) -> None:
+    emulator, controller = rig
+    codec = controller.codec
+    command_id = codec.frame_id(ForceCommand)
+    good = codec.encode(ForceCommand(1.0, enable=False, counter=3))
+    bad_crc = bytearray(good.data)
+    bad_crc[4] ^= 0x10
+    raw = codec.database.get_message_by_name("ForceCommand").encode(
+        {"CRC": 0, "AliveCounter": 5, "Enable": 0, "FaultReset": 0, "Force": 1e6}, strict=False)
+    injected = [
+        can.Message(arbitration_id=command_id, data=good.data[:6], is_extended_id=False),  # length
+        can.Message(arbitration_id=command_id, data=bad_crc, is_extended_id=False),  # crc
+        good,
+        good,  # repeated counter
+        can.Message(arbitration_id=command_id, data=apply_profile2_crc(raw, codec.data_id(ForceCommand)),
+                    is_extended_id=False),  # out of range
+        can.Message(arbitration_id=command_id, is_remote_frame=True, dlc=8, is_extended_id=False),
+        can.Message(arbitration_id=0x123, data=b"\x00" * 8, is_extended_id=False),  # other traffic
+    ]
+    for msg in injected:
+        controller.bus.send(msg)
+    status = _of(controller.listen(0.4), DriveStatus)
+    assert emulator.counters.rejected == {"length": 1, "crc": 1, "repeated_counter": 1, "out_of_range": 1,
+                                          "not_data_frame": 1}
+    assert emulator.counters.frames_ignored == 1 and emulator.counters.commands_accepted == 1
+    assert status[-1].rejected_frames == 5 and status[-1].state is NodeState.READY
+    assert len(_of(controller.listen(0.2), EncoderFeedback)) >= 30
+
+
+def test_quick_stop_latches_and_only_the_reset_sequence_re_enables(rig) -> None:
+    emulator, controller = rig
+    controller.enable(10.0)
+    assert emulator.drive.state is NodeState.ENABLED
+    controller.bus.send(controller.codec.encode(QuickStop(QuickStopSource.OPERATOR)))
+    controller.listen(0.02)
+    assert (emulator.drive.state, emulator.drive.fault) == (NodeState.FAULT, FaultCode.QUICK_STOP)
+    controller.command(0.05, 10.0, enable=True)
+    assert emulator.drive.state is NodeState.FAULT and emulator.drive.applied_force_n == 0.0
+    controller.send(0.0, enable=False, fault_reset=True)
+    controller.listen(0.02)
+    assert emulator.drive.state is NodeState.DISABLED
+    controller.enable(10.0)
+    assert emulator.drive.state is NodeState.ENABLED and emulator.counters.quick_stops == 1
+
+
+@pytest.mark.parametrize(
+    "rig",
+    [EmulatorSettings(rate_hz=200.0, emulator=EmulatorConfig(faults=FaultInjectionConfig(
+        frame_drop_probability=0.3, extra_latency_s=0.1, seed=7)))],
+    indirect=True,
+)
+def test_injected_drops_show_as_counter_gaps_and_latency_delays_the_first_frame(rig) -> None:
+    emulator, controller = rig
+    frames = controller.listen(1.0)
+    encoder = _of(frames, EncoderFeedback)
+    first_s = next(t for t, f in frames if isinstance(f, EncoderFeedback))
+    status_first_s = next(t for t, f in frames if isinstance(f, DriveStatus))
+    assert first_s - status_first_s >= 0.08  # status is not delayed, encoder frames are (by 0.1 s)
+    gaps = sum((b.counter - a.counter) % 16 - 1 for a, b in zip(encoder, encoder[1:]))
+    assert gaps > 20 and emulator.counters.injected_drops >= gaps
+    assert 0.2 < gaps / (gaps + len(encoder)) < 0.4
+
+
+@pytest.mark.parametrize(
+    "rig",
+    [EmulatorSettings(rate_hz=200.0, emulator=EmulatorConfig(faults=FaultInjectionConfig(track_half_length_m=0.05)))],
+    indirect=True,
+)
+def test_end_stop_stops_the_cart_and_faults_the_drive(rig) -> None:
+    emulator, controller = rig
+    controller.enable(100.0)
+    controller.command(0.3, 100.0, enable=True)
+    assert (emulator.drive.state, emulator.drive.fault) == (NodeState.FAULT, FaultCode.END_STOP)
+    assert emulator.counters.end_stop_hits == 1
+    assert emulator.counters.max_abs_cart_m == pytest.approx(0.05)  # stopped there, never beyond
+    assert abs(emulator.plant_state[2]) <= 0.05
+
+
+def test_settings_from_a_run_config_carry_its_bus_encoder_rate_and_initial_state() -> None:
+    config = RunConfig(x0=(0.3, -0.2), rate_hz=500.0, bus={"node_id": 4}, encoder={"pole_counts_per_rev": 8192})
+    settings = EmulatorSettings.from_run_config(config)
+    assert settings.initial_state == (0.3, -0.2, 0.0, 0.0) and settings.rate_hz == 500.0
+    assert settings.bus.node_id == 4 and settings.encoder.pole_counts_per_rev == 8192
+    assert settings.emulator == config.emulator
+
+
+def test_end_stop_impact_conserves_the_poles_generalised_momentum() -> None:
+    params = CartPoleParams()
+    m, l = params.pole_mass_kg, params.pole_half_length_m
+    state = np.array([0.3, -1.0, 0.52, 2.0])
+    stopped, hit = end_stop_impact(state, 0.5, params)
+    assert hit and stopped[2] == 0.5 and stopped[3] == 0.0
+
+    def p_phi(s: np.ndarray) -> float:
+        return -m * l * s[3] * math.cos(s[0]) + 4.0 / 3.0 * m * l * l * s[1]
+
+    assert p_phi(stopped) == pytest.approx(p_phi(state))
+    leaving = np.array([0.3, -1.0, 0.5, -2.0])  # at the stop but moving away: only clamped
+    np.testing.assert_array_equal(end_stop_impact(leaving, 0.5, params)[0], leaving)
+    inside = np.array([0.0, 0.0, 0.1, 3.0])
+    assert end_stop_impact(inside, 0.5, params) == (inside, False)
+
+
+def test_disturbance_forces_follow_their_kind_and_start_time() -> None:
+    rng = np.random.default_rng(0)
+    step = FaultInjectionConfig(disturbance="step", disturbance_amplitude_n=3.0, disturbance_start_s=1.0)
+    assert disturbance_force_n(step, 0.99, rng) == 0.0 and disturbance_force_n(step, 1.0, rng) == 3.0
+    sine = FaultInjectionConfig(disturbance="sine", disturbance_amplitude_n=2.0, disturbance_frequency_hz=5.0)
+    assert disturbance_force_n(sine, 0.05, rng) == pytest.approx(2.0)  # a quarter period
+    white = FaultInjectionConfig(disturbance="white", disturbance_amplitude_n=4.0)
+    samples = np.array([disturbance_force_n(white, 0.0, rng) for _ in range(4000)])
+    assert abs(samples.mean()) < 0.3 and samples.std() == pytest.approx(4.0, rel=0.05)
+    assert disturbance_force_n(FaultInjectionConfig(), 5.0, rng) == 0.0
