@@ -21,7 +21,8 @@ Pendulum (cart-pole plant of ``plant_emulator.dynamics``, controller u3..u8 of `
     simulate_pendulum(ctrl, (0.5, 0.8), hil)
     SimulationSettings(noise_std=..., seed=1)                  # white d on ẋ2 (A14), std in rad/s²
 
-    batch = simulate_pendulum_batch(ctrl, x0s)                 # x0s (N, 2) or (N, 4); or a list of N controllers
+    batch = simulate_pendulum_batch(ctrl, x0s)                 # x0s (N, 2) or (N, 4); or a list of N controllers;
+                                                               # rows run on one thread per CPU (threads=...)
     batch.max_abs_x1, batch.violated, batch.final_state ...    # (N,) / (N, 4) summary arrays (PendulumBatch)
 
 First-order benchmark (spec §2)::
@@ -51,11 +52,13 @@ Semantics
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from fasmc_hil import first_order_system as fos
@@ -202,7 +205,7 @@ def _pack_options(settings: SimulationSettings) -> np.ndarray:
     return o
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pendulum_loop(
     p_ctrl: np.ndarray,
     ctrl_state: np.ndarray,
@@ -233,8 +236,7 @@ def _pendulum_loop(
     angle_step = 2.0 * math.pi / counts if counts > 0.0 else 0.0
     rate_alpha = -math.expm1(-tc / rate_tau) if rate_tau > 0.0 else 1.0
 
-    internals = np.empty(PENDULUM_INTERNALS_SIZE)
-    internals[:] = math.nan
+    internals = np.full(PENDULUM_INTERNALS_SIZE, math.nan)
     internals[I_VIOLATED] = 0.0
     phi, phi_dot, x, x_dot = x0[0], x0[1], x0[2], x0[3]
     u = 0.0
@@ -309,8 +311,9 @@ def _pendulum_loop(
             diverged = True
             break
     if diverged:
-        if record:
-            trace[steps_done:, :] = math.nan
+        for k in range(steps_done if record else n, n):
+            for j in range(N_TRACE):
+                trace[k, j] = math.nan
     else:
         a1 = abs(phi)
         max_abs_x1 = max(max_abs_x1, a1)
@@ -338,23 +341,24 @@ def _pendulum_loop(
     summary[Y_DIVERGED] = 1.0 if diverged else 0.0
 
 
-@njit(cache=True, parallel=True)
-def _pendulum_batch(
+@njit(cache=True, nogil=True)
+def _pendulum_rows(
     p_ctrl: np.ndarray,
-    ctrl_state0: np.ndarray,
+    ctrl_states: np.ndarray,
     p_plant: np.ndarray,
     x0s: np.ndarray,
     opts: np.ndarray,
-    final_ctrl_state: np.ndarray,
+    start: int,
+    stop: int,
     summaries: np.ndarray,
 ) -> None:
-    """Row i: ``_pendulum_loop`` with controller row i from state row i, noise seed opts[O_SEED] + i (prange)."""
-    for i in prange(x0s.shape[0]):
-        row_opts = opts.copy()
+    """Batch rows start..stop-1, one after the other, without the GIL: row i is ``_pendulum_loop`` with controller
+    row i adapting state row i in place, noise seed opts[O_SEED] + i. The caller runs chunks on threads."""
+    row_opts = opts.copy()
+    no_trace = np.empty((0, N_TRACE))
+    for i in range(start, stop):
         row_opts[O_SEED] = opts[O_SEED] + i
-        state = ctrl_state0[i].copy()
-        _pendulum_loop(p_ctrl[i], state, p_plant, x0s[i], row_opts, np.empty((0, N_TRACE)), summaries[i])
-        final_ctrl_state[i, :] = state
+        _pendulum_loop(p_ctrl[i], ctrl_states[i], p_plant, x0s[i], row_opts, no_trace, summaries[i])
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -527,8 +531,10 @@ def simulate_pendulum_batch(
     x0s: np.ndarray,
     settings: SimulationSettings | None = None,
     plant: CartPoleParams | None = None,
+    threads: int | None = None,
 ) -> PendulumBatch:
-    """N trajectories advanced in parallel (numba prange over rows), summaries only.
+    """N trajectories, summaries only, in parallel: contiguous chunks of rows run in the GIL-free jitted
+    ``_pendulum_rows`` on ``threads`` threads (None: one per CPU).
 
     ``x0s`` is (N, 2) (cart at rest at 0) or (N, 4); ``controller`` is one controller for every row or a sequence
     of N controllers (e.g. a parameter sweep). Row i of the noise uses seed ``settings.seed + i``.
@@ -546,13 +552,25 @@ def simulate_pendulum_batch(
     plant = plant or controllers[0].plant
     for c in controllers:
         _check_inside(x0s[:, 0], c.params.delta_rad)
-    p_ctrl = np.stack([c.packed for c in controllers])
     if len({c.packed.size for c in controllers}) != 1:
         raise ValueError("controller: all controllers of a batch must have the same packed layout")
+    p_ctrl = np.stack([c.packed for c in controllers])
+    p_ctrl.flags.writeable = False  # the same (read-only) array type as controller.packed: no second compilation
     states = np.stack([c.initial_state() for c in controllers])
     summaries = np.empty((count, N_SUMMARY))
-    final_states = np.empty_like(states)
-    _pendulum_batch(p_ctrl, states, plant.as_array(), x0s, _pack_options(settings), final_states, summaries)
+    final_states = states  # adapted in place, row by row
+    p_plant, opts = plant.as_array(), _pack_options(settings)
+    workers = max(1, min(threads or os.cpu_count() or 1, count))
+    bounds = np.linspace(0, count, workers + 1).astype(np.int64)
+
+    def run_chunk(chunk: int) -> None:
+        _pendulum_rows(p_ctrl, final_states, p_plant, x0s, opts, bounds[chunk], bounds[chunk + 1], summaries)
+
+    if workers == 1:
+        run_chunk(0)
+    else:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(run_chunk, range(workers)))
     col = {name: summaries[:, i].copy() for i, name in enumerate(SUMMARY_FIELDS)}
     return PendulumBatch(
         x0=x0s,
@@ -588,7 +606,7 @@ def _first_order_rk4(t: float, x: float, u: float, dt: float, b_nominal: float, 
     return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _first_order_loop(
     p: np.ndarray, state: np.ndarray, x0: float, dt: float, trace: np.ndarray, theta_trace: np.ndarray
 ) -> float:
@@ -600,7 +618,8 @@ def _first_order_loop(
     x = x0
     for k in range(trace.shape[0]):
         t = k * dt
-        theta_trace[k, :] = state[:n_theta]
+        for j in range(n_theta):
+            theta_trace[k, j] = state[j]
         u = first_order_law_step(p, state, t, x, dt, internals)
         trace[k, 0] = x
         trace[k, 1] = internals[J_X_D]
