@@ -64,13 +64,12 @@ def basis_2d(x1: float, x2: float, packed: np.ndarray, out: np.ndarray) -> None:
     """Normalised 2-input product basis ψ(x1, x2) into out (n1·n2,), index n2·l1 + l2."""
     n1 = int(packed[0])
     n2 = int(packed[1])
-    mu1 = np.empty(n1)
-    mu2 = np.empty(n2)
-    normalised_memberships(x1, packed[4 : 4 + n1], packed[2], mu1)
-    normalised_memberships(x2, packed[4 + n1 : 4 + n1 + n2], packed[3], mu2)
+    mu = np.empty(n1 + n2)
+    normalised_memberships(x1, packed[4 : 4 + n1], packed[2], mu[:n1])
+    normalised_memberships(x2, packed[4 + n1 : 4 + n1 + n2], packed[3], mu[n1:])
     for l1 in range(n1):
         for l2 in range(n2):
-            out[n2 * l1 + l2] = mu1[l1] * mu2[l2]
+            out[n2 * l1 + l2] = mu[l1] * mu[n1 + l2]
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,10 @@ def signed_power(z: float, p: float) -> float:
     """⌊z⌉^p = |z|^p · sign(z); ⌊z⌉^0 = sign(z), so ⌊0⌉^p = 0 for every p ≥ 0."""
     if p == 0.0:
         return sign(z)
+    if p == 1.0:
+        return z
+    if p == 2.0:  # the exponent of both presets: avoid the general pow
+        return abs(z) * z
     return abs(z) ** p * sign(z)
 
 

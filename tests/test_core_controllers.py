@@ -258,3 +258,14 @@ def test_pendulum_controller_takes_a_model_plant() -> None:
     assert heavy_u6.plant == heavy
     assert heavy_u6.step(0.3, 1.0, 1e-4) != light_u6.step(0.3, 1.0, 1e-4)
     assert isinstance(SecondOrderParams.model_fields["delta_rad"].description, str)
+
+
+def test_signal_functions() -> None:
+    from fasmc_hil.signals import nonzero_indicator, saturation, sign, signed_power, switching
+
+    assert sign(0.0) == 0.0 and sign(-3.0) == -1.0 and sign(2.0) == 1.0
+    assert signed_power(-4.0, 0.5) == -2.0 and signed_power(-3.0, 2.0) == -9.0 and signed_power(0.0, 0.0) == 0.0
+    assert signed_power(-0.3, 0.0) == -1.0 and signed_power(2.0, 2.5) == pytest.approx(2.0**2.5)
+    assert saturation(3.0) == 1.0 and saturation(-0.25) == -0.25
+    assert switching(0.01, 0.0) == 1.0 and switching(0.01, 0.1) == pytest.approx(0.1)
+    assert nonzero_indicator(0.0) == 0.0 and nonzero_indicator(-1e-300) == 1.0
