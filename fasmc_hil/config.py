@@ -97,7 +97,7 @@ class LoopConfig(_Strict):
     """Timing of the controller's fixed-rate loop and of its start and end (see docs/hil-run.md)."""
 
     spin_window_s: float = Field(
-        3e-4, ge=0.0, le=0.01, description="sleep until this long before a deadline, then busy-wait"
+        1.5e-4, ge=0.0, le=0.01, description="sleep until this long before a deadline, then busy-wait"
     )
     realtime_priority: int | None = Field(
         50, ge=1, le=99, description="SCHED_FIFO priority of the loop thread when permitted; None: do not try"
@@ -108,7 +108,13 @@ class LoopConfig(_Strict):
     switch_interval_s: float = Field(
         1e-4, gt=0.0, le=0.01, description="interpreter thread switch interval during the run (sys.setswitchinterval)"
     )
-    live_feedback_frames: int = Field(3, ge=1, le=1_000, description="valid encoder frames in a row before enabling")
+    live_feedback_frames: int = Field(10, ge=1, le=1_000, description="valid encoder frames in a row before enabling")
+    align_to_feedback: bool = Field(
+        True, description="before enabling, shift the loop's deadline grid to a fixed phase after the feedback frames"
+    )
+    feedback_phase_fraction: float = Field(
+        0.4, ge=0.0, lt=1.0, description="wake this fraction of a period after the feedback frames' mean arrival"
+    )
     feedback_timeout_s: float = Field(2.0, gt=0.0, le=60.0, description="how long to wait for live feedback")
     fault_tail_s: float = Field(0.25, ge=0.0, le=60.0, description="keep recording this long after a trip")
     heartbeat_period_s: float = Field(0.1, gt=0.0, le=10.0, description="controller status frame period")

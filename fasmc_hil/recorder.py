@@ -1,0 +1,346 @@
+"""The run directory, written while the run goes: config, events, trace, CAN logs, metrics, plots.
+
+The loop thread only appends: trace rows into preallocated numpy chunks, CAN frames and events into bounded
+deques (``collections.deque`` appends are atomic). A writer thread turns them into files about fifty times a
+second and flushes each file after every batch, so a killed process leaves its data up to that moment. It also
+feeds the streaming metrics, calls the run's callbacks (telemetry decimated to ~50 Hz, state changes, metrics
+~1 Hz) and rewrites ``metrics.json`` about once a second. Memory is bounded: when the writer falls behind, rows
+and frames are dropped and counted, never queued without limit.
+
+Layout of a run directory::
+
+    config.json    the RunConfig of the run
+    events.jsonl   one JSON object per line: run start/end, every safety state change with its reason, warnings
+    trace.csv      one row per control cycle after the feedback went live (columns: runloop.TRACE_COLUMNS)
+    can.log        every frame the controller received or sent, candump -L format (python-can CanutilsLogWriter)
+    can.blf        the same frames as Vector BLF (python-can BLFWriter; complete only after a clean end)
+    metrics.json   the run's metrics (rewritten ~1 Hz while running, final at the end)
+    plots/*.png    pendulum angle with the δ band, force, phase portrait, cart, loop timing (at the end)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from fasmc_hil.config import RunConfig
+from fasmc_hil.metrics import TrajectoryMetrics
+from fasmc_hil.protocol.states import NodeState
+from fasmc_hil.realtime import realtime_thread
+from fasmc_hil.run_metrics import DurationHistogram
+from fasmc_hil.safety import Transition
+
+WRITER_POLL_S = 0.02
+METRICS_EVERY_S = 1.0
+TELEMETRY_HZ = 50.0
+CHUNK_DURATION_S = 0.1
+N_CHUNKS = 32
+FRAME_QUEUE_CAPACITY = 200_000
+PLOT_POINTS = 20_000
+
+
+class RunCallbacks:
+    """What a caller of execute_run hears about a running run. Every callback is optional.
+
+    Pass callables (``RunCallbacks(on_state=f)``) or subclass and override. They are called from the run's
+    recorder thread, never from the control loop, so a slow callback cannot delay a period; an exception in
+    one is recorded as a warning event and the run goes on. ``on_state`` gets the run's own states in lower
+    case ("running", "stopping", then the outcome) and every safety state change as the NodeState name
+    ("READY", "ENABLED", "FAULT_REACTION", "FAULT", "DISABLED"), each with its reason.
+    """
+
+    def __init__(
+        self,
+        on_state: Callable[[str, str], None] | None = None,
+        on_telemetry: Callable[[dict[str, Any]], None] | None = None,
+        on_metrics: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        for name, function in (("on_state", on_state), ("on_telemetry", on_telemetry), ("on_metrics", on_metrics)):
+            if function is not None:
+                setattr(self, name, function)
+
+    def on_state(self, state: str, reason: str) -> None:
+        """A run or safety state change."""
+
+    def on_telemetry(self, sample: dict[str, Any]) -> None:
+        """~50 Hz: t, x1, x2, cart_x, force_n, s, safety_state."""
+
+    def on_metrics(self, snapshot: dict[str, Any]) -> None:
+        """~1 Hz: the live metrics (same keys as metrics.json)."""
+
+
+class TraceBuffer:
+    """Loop side of the trace: rows go into preallocated chunks, full chunks are handed to the writer thread."""
+
+    def __init__(self, n_columns: int, rows_per_chunk: int, n_chunks: int = N_CHUNKS) -> None:
+        self._free: deque[np.ndarray] = deque(np.empty((rows_per_chunk, n_columns)) for _ in range(n_chunks))
+        self.ready: deque[tuple[np.ndarray, int]] = deque()
+        self._chunk: np.ndarray | None = self._free.popleft()
+        self._row = 0
+        self.dropped_rows = 0
+        self.rows = 0
+        self.last_t_s = 0.0
+
+    def append(self, row: Sequence[float]) -> None:
+        """Store one row (column 0 is the run time); drops and counts it when no chunk is free."""
+        if self._chunk is None:
+            if not self._free:
+                self.dropped_rows += 1
+                return
+            self._chunk = self._free.popleft()
+        self._chunk[self._row] = row
+        self.last_t_s = row[0]
+        self.rows += 1
+        self._row += 1
+        if self._row == self._chunk.shape[0]:
+            self.publish()
+
+    def publish(self) -> None:
+        """Hand the current (possibly partial) chunk to the writer."""
+        if self._chunk is None or self._row == 0:
+            return
+        self.ready.append((self._chunk, self._row))
+        self._chunk = self._free.popleft() if self._free else None
+        self._row = 0
+
+    def recycle(self, chunk: np.ndarray) -> None:
+        """Writer side: give a written chunk back."""
+        self._free.append(chunk)
+
+
+@dataclass
+class _PlotSeries:
+    """A decimated copy of the trace for the plots (bounded: about PLOT_POINTS rows)."""
+
+    stride: int
+    rows: list[np.ndarray]
+    seen: int = 0
+
+    def add(self, chunk: np.ndarray) -> None:
+        first = (-self.seen) % self.stride
+        self.rows.append(chunk[first :: self.stride].copy())
+        self.seen += chunk.shape[0]
+
+    def array(self, n_columns: int) -> np.ndarray:
+        return np.concatenate(self.rows) if self.rows else np.empty((0, n_columns))
+
+
+class RunRecorder:
+    """Writes one run directory; the loop calls ``trace.append``, ``log_frame``, ``event`` and ``state_change``."""
+
+    def __init__(
+        self,
+        run_dir: Path,
+        config: RunConfig,
+        columns: Sequence[str],
+        callbacks: RunCallbacks | None = None,
+    ) -> None:
+        self.run_dir = Path(run_dir)
+        self.config = config
+        self.columns = tuple(columns)
+        self.callbacks = callbacks if callbacks is not None else RunCallbacks()
+        self.callback_errors = 0
+        self._col = {name: i for i, name in enumerate(self.columns)}
+        rows_per_chunk = max(16, math.ceil(config.rate_hz * CHUNK_DURATION_S))
+        self.trace = TraceBuffer(len(self.columns), rows_per_chunk)
+        self._frames: deque[can.Message] = deque()
+        self.frames_dropped = 0
+        self._events: deque[dict[str, Any]] = deque()
+        self.metrics_provider: Callable[[], dict[str, Any]] = self.figures
+        self.trajectory = TrajectoryMetrics(delta_rad=config.safety.constraint_delta_rad)
+        self.period_error = DurationHistogram()
+        self.compute_time = DurationHistogram()
+        self.realtime: dict[str, Any] = {}
+        self._telemetry_stride = max(1, round(config.rate_hz / TELEMETRY_HZ))
+        self._telemetry_seen = 0
+        expected_rows = config.duration_s * config.rate_hz
+        self._plot = _PlotSeries(stride=max(1, math.ceil(expected_rows / PLOT_POINTS)), rows=[])
+        self._closing = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.writer_error: BaseException | None = None
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "plots").mkdir(exist_ok=True)
+        (self.run_dir / "config.json").write_text(config.model_dump_json(indent=2) + "\n")
+        self._events_file = open(self.run_dir / "events.jsonl", "w", encoding="utf-8")  # noqa: SIM115
+        self._trace_file = open(self.run_dir / "trace.csv", "w", encoding="utf-8")  # noqa: SIM115
+        self._trace_file.write(",".join(self.columns) + "\n")
+        self._trace_file.flush()
+        self._candump = can.CanutilsLogWriter(self.run_dir / "can.log", channel=config.bus.channel)
+        self._blf = can.BLFWriter(self.run_dir / "can.blf")
+
+    # -- loop side (cheap, never blocks) --------------------------------------------------------------------
+
+    def log_frame(self, msg: can.Message) -> None:
+        """Queue one received or sent frame for the CAN logs (dropped and counted when the queue is full)."""
+        if len(self._frames) < FRAME_QUEUE_CAPACITY:
+            self._frames.append(msg)
+        else:
+            self.frames_dropped += 1
+
+    def event(self, kind: str, message: str, t_s: float | None = None, **fields: Any) -> None:
+        """Queue one event for events.jsonl (written and flushed by the writer within ~20 ms)."""
+        self._events.append({"wall_time": time.time(), "t_s": t_s, "kind": kind, "message": message, **fields})
+
+    def state_change(self, transition: Transition) -> None:
+        """Queue a safety state change; the writer also calls ``on_state`` with it."""
+        self.event(
+            "state",
+            transition.reason,
+            transition.t_s,
+            state=transition.to_state.name,
+            from_state=transition.from_state.name,
+            fault=transition.fault.name,
+        )
+
+    def set_realtime(self, grant: Any) -> None:
+        """Record what real-time scheduling the loop got (and warn in events.jsonl when refused)."""
+        self.realtime = {"sched_fifo_priority": grant.sched_fifo_priority, "cpu": grant.cpu, "warnings": grant.warnings}
+        for warning in grant.warnings:
+            self.event("warning", warning)
+
+    # -- lifecycle ------------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the writer thread."""
+        self._thread = threading.Thread(target=self._write_loop, name="fasmc-hil-recorder", daemon=True)
+        self._thread.start()
+
+    def close(self, final_metrics: dict[str, Any] | None = None, plots: bool = True) -> None:
+        """Write out everything queued, the final metrics.json and the plots; close the files."""
+        self.trace.publish()
+        self._closing.set()
+        if self._thread is not None:
+            self._thread.join()
+        self._drain()
+        if final_metrics is not None:
+            self.write_metrics(final_metrics)
+        self._candump.stop()
+        self._blf.stop()
+        self._trace_file.close()
+        self._events_file.close()
+        if plots:
+            from fasmc_hil.run_plots import write_run_plots  # matplotlib only at the end
+
+            write_run_plots(
+                self.run_dir / "plots", self._plot.array(len(self.columns)), self._col, self.config,
+                self.period_error, self.compute_time,
+            )
+
+    def figures(self) -> dict[str, Any]:
+        """What the recorder itself measured: the paper's trajectory figures and the loop-timing statistics."""
+        return {
+            "paper": self.trajectory.summary(),
+            "period_error_us": self.period_error.summary_us(),
+            "compute_time_us": self.compute_time.summary_us(),
+            "trace_rows": self.trace.rows,
+            "trace_rows_dropped": self.trace.dropped_rows,
+            "can_log_frames_dropped": self.frames_dropped,
+            "realtime": self.realtime,
+        }
+
+    def write_metrics(self, metrics: dict[str, Any]) -> None:
+        """Atomically replace metrics.json."""
+        path = self.run_dir / "metrics.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(metrics, indent=2, default=str, allow_nan=False) + "\n")
+        os.replace(tmp, path)
+
+    # -- writer thread -----------------------------------------------------------------------------------------
+
+    def _write_loop(self) -> None:
+        next_metrics = time.monotonic() + METRICS_EVERY_S
+        try:
+            with realtime_thread(self.config.loop, priority_drop=1):
+                self._write_until_closed(next_metrics)
+        except BaseException as error:  # noqa: BLE001 - kept and re-raised by the run, never lost
+            self.writer_error = error
+
+    def _write_until_closed(self, next_metrics: float) -> None:
+        while not self._closing.wait(WRITER_POLL_S):
+            self._drain()
+            if time.monotonic() >= next_metrics:
+                next_metrics += METRICS_EVERY_S
+                snapshot = self.metrics_provider()
+                self.write_metrics(snapshot)
+                self._call(self.callbacks.on_metrics, snapshot)
+
+    def _drain(self) -> None:
+        self._drain_events()
+        while self.trace.ready:
+            chunk, n = self.trace.ready.popleft()
+            self._write_rows(chunk[:n])
+            self.trace.recycle(chunk)
+        self._drain_frames()
+
+    def _drain_events(self) -> None:
+        if not self._events:
+            return
+        while self._events:
+            record = self._events.popleft()
+            self._events_file.write(json.dumps(record, default=str) + "\n")
+            if "state" in record:
+                self._call(self.callbacks.on_state, record["state"], record["message"])
+        self._events_file.flush()
+
+    def _drain_frames(self) -> None:
+        if not self._frames:
+            return
+        while self._frames:
+            msg = self._frames.popleft()
+            self._candump.on_message_received(msg)
+            self._blf.on_message_received(msg)
+        self._candump.file.flush()
+
+    def _write_rows(self, rows: np.ndarray) -> None:
+        np.savetxt(self._trace_file, rows, delimiter=",", fmt="%.9g")
+        self._trace_file.flush()
+        col = self._col
+        t, x1 = rows[:, col["t_s"]], rows[:, col["x1_rad"]]
+        usable = np.isfinite(x1)
+        # s = x1 (spec A10): the metrics use the measured angle, also after a trip when the controller is off.
+        self.trajectory.update(
+            t[usable], x1[usable], x1[usable], rows[usable, col["force_applied_n"]], rows[usable, col["cart_x_m"]]
+        )
+        self.period_error.update(rows[:, col["period_error_s"]])
+        self.compute_time.update(rows[:, col["compute_s"]])
+        self._plot.add(rows)
+        self._send_telemetry(rows)
+
+    def _send_telemetry(self, rows: np.ndarray) -> None:
+        first = (-self._telemetry_seen) % self._telemetry_stride
+        self._telemetry_seen += rows.shape[0]
+        col = self._col
+        for row in rows[first :: self._telemetry_stride]:
+            x1 = float(row[col["x1_rad"]])
+            self._call(
+                self.callbacks.on_telemetry,
+                {
+                    "t": float(row[col["t_s"]]),
+                    "x1": x1,
+                    "x2": float(row[col["x2_est_rad_s"]]),
+                    "cart_x": float(row[col["cart_x_m"]]),
+                    "force_n": float(row[col["force_applied_n"]]),
+                    "s": x1,
+                    "safety_state": NodeState(int(row[col["safety_state"]])).name,
+                },
+            )
+
+    def _call(self, callback: Callable[..., None], *args: Any) -> None:
+        """Call one of the caller's callbacks; its failure is recorded, never allowed to stop the recording."""
+        try:
+            callback(*args)
+        except Exception as error:  # noqa: BLE001 - a caller's bug must not end the run's recording
+            self.callback_errors += 1
+            if self.callback_errors == 1:
+                self.event("warning", f"callback {getattr(callback, '__name__', callback)} failed: {error!r}")

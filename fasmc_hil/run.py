@@ -1,0 +1,257 @@
+"""One whole HIL run: bus, plant emulator, controller, run loop and recorder, wired together and torn down.
+
+``execute_run`` builds the bus from ``config.bus`` with python-can. On the ``virtual`` interface (the embedded
+default: no kernel CAN, no root) the plant emulator runs in a thread of this process on its own virtual bus
+instance on the same channel; on a real interface it runs as its own process (``python -m plant_emulator``)
+unless ``config.emulator.enabled`` is false, in which case the loop attaches to whatever drive is on the bus.
+The run ends "completed" (duration reached, controlled stop), "stopped" (the stop event: controlled stop),
+"faulted" (a safety trip, with its reason) or "failed" (an exception, recorded in events.jsonl and
+metrics.json). The returned dict is the final metrics.json.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+
+from fasmc_hil.config import BusConfig, RunConfig
+from fasmc_hil.controllers import make_pendulum_controller
+from fasmc_hil.protocol.states import NodeState
+from fasmc_hil.realtime import realtime_thread
+from fasmc_hil.recorder import RunCallbacks, RunRecorder
+from fasmc_hil.runloop import TRACE_COLUMNS, RunLoop
+from plant_emulator.__main__ import _OPTIONS as EMULATOR_OPTIONS
+from plant_emulator.emulator import EmulatorSettings, PlantEmulator
+
+__all__ = ["RunCallbacks", "execute_run"]
+
+log = logging.getLogger(__name__)
+
+OUTCOMES = ("completed", "stopped", "faulted", "failed")
+EMULATOR_START_TIMEOUT_S = 30.0
+EMULATOR_STOP_TIMEOUT_S = 5.0
+
+
+def execute_run(
+    config: RunConfig,
+    run_dir: Path,
+    stop: threading.Event | None = None,
+    callbacks: RunCallbacks | None = None,
+) -> dict[str, Any]:
+    """Run one HIL experiment into ``run_dir``; returns the final metrics (``"outcome"`` in OUTCOMES)."""
+    stop = stop if stop is not None else threading.Event()
+    recorder = RunRecorder(Path(run_dir), config, TRACE_COLUMNS, callbacks)
+    recorder.event("run", f"run of {config.controller.name} from x0 = {config.x0} starting", state="starting")
+    recorder.start()
+    emulator: dict[str, Any] = {}
+    loop: RunLoop | None = None
+    error: str | None = None
+    try:
+        with _open_bus(config.bus) as bus, _plant_emulator(config, recorder, emulator):
+            controller = make_pendulum_controller(
+                config.controller.name, config.controller.preset, config.controller.overrides, config.emulator.plant
+            )
+            loop = RunLoop(bus, config, controller, recorder, stop)
+            recorder.metrics_provider = lambda: run_metrics(config, recorder, loop, "running", "", emulator)
+            result = loop.run()
+            outcome, reason = result.outcome, result.reason
+    except Exception as exc:  # noqa: BLE001 - a failed run is recorded as such, then reported
+        outcome, reason = "failed", f"{type(exc).__name__}: {exc}"
+        error = traceback.format_exc()
+        recorder.event("error", reason, traceback=error)
+    if recorder.writer_error is not None and outcome != "failed":
+        outcome, reason = "failed", f"recorder failed: {recorder.writer_error!r}"
+    recorder.event("run", reason, state=outcome)
+    final = run_metrics(config, recorder, loop, outcome, reason, emulator, error)
+    recorder.close(final)
+    return final
+
+
+def run_metrics(
+    config: RunConfig,
+    recorder: RunRecorder,
+    loop: RunLoop | None,
+    outcome: str,
+    reason: str,
+    emulator: dict[str, Any] | None = None,
+    error: str | None = None,
+) -> dict[str, Any]:
+    """metrics.json: the paper's trajectory figures beside the HIL figures (timing, frames, safety)."""
+    figures = recorder.figures()
+    metrics: dict[str, Any] = {
+        "outcome": outcome,
+        "reason": reason,
+        "controller": config.controller.name,
+        "preset": config.controller.preset,
+        "x0": list(config.x0),
+        "duration_s": config.duration_s,
+        "t_s": recorder.trace.last_t_s,
+        "paper": figures["paper"],
+        "loop": {
+            "rate_hz": config.rate_hz,
+            "period_error_us": figures["period_error_us"],
+            "compute_time_us": figures["compute_time_us"],
+            "realtime": figures["realtime"],
+        },
+        "trace": {"rows": figures["trace_rows"], "rows_dropped": figures["trace_rows_dropped"]},
+        "emulator": emulator or None,
+        "error": error,
+    }
+    if loop is None:
+        return metrics
+    counters = loop.counters
+    safety = loop.safety
+    metrics["loop"].update(
+        achieved_rate_hz=loop.achieved_rate_hz(),
+        cycles=counters.cycles,
+        overruns=counters.overruns,
+        skipped_periods=counters.skipped_periods,
+        operation_started_after_s=counters.operation_started_after_s,
+    )
+    metrics["frames"] = {
+        "sent": counters.frames_sent,
+        "received": counters.frames_received,
+        "feedback": counters.feedback_frames,
+        "lost": counters.frames_lost,
+        "repeated": counters.frames_repeated,
+        "rejected": counters.rejected_total,
+        "rejected_by_reason": dict(counters.rejected),
+        "foreign": counters.foreign_frames,
+        "send_errors": counters.send_errors,
+        "can_log_dropped": figures["can_log_frames_dropped"],
+    }
+    safety_counters = safety.counters
+    metrics["safety"] = {
+        "state": safety.state.name,
+        "fault": safety.fault.name,
+        "fault_reason": safety.fault_reason,
+        "interventions": safety_counters.interventions,
+        "saturated_cycles": safety_counters.saturated_cycles,
+        "slew_limited_cycles": safety_counters.slew_limited_cycles,
+        "warning_zone_cycles": safety_counters.warning_zone_cycles,
+        "warning_zone_entries": safety_counters.warning_zone_entries,
+        "stale_feedback_cycles": safety_counters.stale_feedback_cycles,
+        "trips": dict(safety_counters.trips),
+        "faults": [
+            {"t_s": tr.t_s, "fault": tr.fault.name, "reason": tr.reason}
+            for tr in list(safety.transitions)
+            if tr.to_state is NodeState.FAULT_REACTION
+        ],
+    }
+    metrics["drive"] = {"state": counters.drive_state, "fault": counters.drive_fault}
+    return metrics
+
+
+# -- the shells around the loop -----------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _open_bus(bus: BusConfig) -> Iterator[can.BusABC]:
+    kwargs: dict[str, Any] = {"interface": bus.interface, "channel": bus.channel}
+    if bus.bitrate is not None:
+        kwargs["bitrate"] = bus.bitrate
+    with can.Bus(**kwargs) as opened:
+        yield opened
+
+
+@contextlib.contextmanager
+def _plant_emulator(config: RunConfig, recorder: RunRecorder, report: dict[str, Any]) -> Iterator[None]:
+    """The run's emulator for the lifetime of the block: a thread (virtual), a process (real bus) or none."""
+    if not config.emulator.enabled:
+        recorder.event("run", f"attach mode: no emulator, drive on {config.bus.interface}:{config.bus.channel}")
+        yield
+    elif config.bus.interface == "virtual":
+        with _emulator_thread(config, report):
+            yield
+    else:
+        with _emulator_process(config, recorder, report):
+            yield
+
+
+@contextlib.contextmanager
+def _emulator_thread(config: RunConfig, report: dict[str, Any]) -> Iterator[None]:
+    settings = EmulatorSettings.from_run_config(config)
+    stop = threading.Event()
+    with _open_bus(config.bus) as bus:
+        emulator = PlantEmulator(bus, settings)
+
+        def serve() -> None:
+            try:
+                with realtime_thread(config.loop):  # the plant is real-time too: same priority and CPU as the loop
+                    emulator.run(stop)
+            except Exception as exc:  # noqa: BLE001 - the loop sees stale feedback and faults; the cause is kept
+                report["error"] = f"{type(exc).__name__}: {exc}"
+                log.exception("emulator thread failed")
+
+        thread = threading.Thread(target=serve, name="fasmc-hil-emulator", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join(EMULATOR_STOP_TIMEOUT_S)
+            report.update(mode="thread", counters=emulator.counters.as_dict())
+
+
+def emulator_command(config: RunConfig) -> list[str]:
+    """``python -m plant_emulator ...`` with every setting of this run's emulator spelled out."""
+    settings = EmulatorSettings.from_run_config(config)
+    sections = {
+        "bus": settings.bus,
+        "encoder": settings.encoder,
+        "plant": settings.emulator.plant,
+        "emulator": settings.emulator,
+        "faults": settings.emulator.faults,
+        "settings": settings,
+    }
+    command = [sys.executable, "-m", "plant_emulator"]
+    for option, (section, name, _) in EMULATOR_OPTIONS.items():
+        value = getattr(sections[section], name)
+        if value is not None:
+            command += [option, str(value)]
+    return [*command, "--x0", *(str(v) for v in settings.initial_state)]
+
+
+@contextlib.contextmanager
+def _emulator_process(config: RunConfig, recorder: RunRecorder, report: dict[str, Any]) -> Iterator[None]:
+    command = emulator_command(config)
+    log_path = recorder.run_dir / "emulator.log"
+    recorder.event("run", "starting the emulator process: " + " ".join(command[1:]))
+    with open(log_path, "w", encoding="utf-8") as stderr:
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=stderr, text=True)  # noqa: S603
+        try:
+            _wait_for_emulator(config, process)
+            yield
+        finally:
+            process.terminate()
+            try:
+                stdout, _ = process.communicate(timeout=EMULATOR_STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                stdout, _ = process.communicate()
+            report.update(mode="process", pid=process.pid, returncode=process.returncode, log=log_path.name)
+            with contextlib.suppress(json.JSONDecodeError, IndexError):
+                report["counters"] = json.loads(stdout.strip().splitlines()[-1])
+
+
+def _wait_for_emulator(config: RunConfig, process: subprocess.Popen[str]) -> None:
+    """Block until the emulator process sends its first frame (it takes a second or two to import and start)."""
+    deadline = time.monotonic() + EMULATOR_START_TIMEOUT_S
+    with _open_bus(config.bus) as probe:
+        while time.monotonic() < deadline:
+            if process.poll() is not None:
+                raise RuntimeError(f"emulator process exited with code {process.returncode} before sending a frame")
+            if probe.recv(0.1) is not None:
+                return
+    raise RuntimeError(f"emulator process sent no frame within {EMULATOR_START_TIMEOUT_S} s")
