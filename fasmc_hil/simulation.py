@@ -257,7 +257,7 @@ def _pendulum_loop(
     last_above_1em3 = -1
     diverged = False
     steps_done = 0
-    for k in range(n):
+    for k in range(n + 1):  # the state at t_k is accounted for k = 0..n, the step from it taken for k < n
         a1 = abs(phi)
         max_abs_x1 = max(max_abs_x1, a1)
         max_abs_xc = max(max_abs_xc, abs(x))
@@ -267,6 +267,8 @@ def _pendulum_loop(
             last_above_0p1 = k
         if a1 > 1e-3:
             last_above_1em3 = k
+        if k == n:
+            break
         if k % every == 0:
             if counts > 0.0:
                 measured_x1 = np.rint(phi / angle_step) * angle_step
@@ -314,16 +316,6 @@ def _pendulum_loop(
         for k in range(steps_done if record else n, n):
             for j in range(N_TRACE):
                 trace[k, j] = math.nan
-    else:
-        a1 = abs(phi)
-        max_abs_x1 = max(max_abs_x1, a1)
-        max_abs_xc = max(max_abs_xc, abs(x))
-        if a1 >= delta and math.isnan(first_violation):
-            first_violation = n * dt
-        if a1 > 0.1:
-            last_above_0p1 = n
-        if a1 > 1e-3:
-            last_above_1em3 = n
     summary[Y_MAX_ABS_X1] = max_abs_x1
     summary[Y_PEAK_U] = peak_u
     summary[Y_PEAK_U_CMD] = peak_u_cmd
