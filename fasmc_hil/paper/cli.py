@@ -45,6 +45,7 @@ def main(args: argparse.Namespace) -> int:
     runs = run_experiments(experiments, jobs=args.jobs, progress=True)
     simulated_s = time.perf_counter() - started
     claims = evaluate_claims(runs)
+    print(f"simulated {len(runs)} runs in {simulated_s:.1f} s", file=sys.stderr)
     settings = {
         **runner_settings(),
         "quick": args.quick,
@@ -52,7 +53,7 @@ def main(args: argparse.Namespace) -> int:
         "jobs": args.jobs,
         "simulation_wall_s": round(simulated_s, 2),
     }
-    written = write_report(args.out, runs, claims, settings)
+    written = write_report(args.out, runs, claims, settings, jobs=args.jobs)
     print(verdict_table(claims))
     print(
         f"report: {written[0]} ({len(written)} files) in {time.perf_counter() - started:.1f} s",

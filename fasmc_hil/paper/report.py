@@ -7,8 +7,10 @@ claims; nothing here computes a verdict. Figures use matplotlib's Agg backend on
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -29,16 +31,21 @@ from fasmc_hil.paper.experiments import (  # noqa: E402
     noise_key,
     pendulum_key,
 )
+from fasmc_hil.paper.pool import pool_context  # noqa: E402
 
 Runs = Mapping[str, Mapping[str, Any]]
 BOUNDARY_X0 = (0.5, 0.8)
-FIGURE_DPI = 110
+FIGURE_DPI = 100
+FIRST_ORDER_PLOTTED = ("u1", "u2")
+U_LINEAR_RANGE_N = 100.0
 
 
-def write_report(out_dir: Path, runs: Runs, claims: Sequence[ClaimResult], settings: Mapping[str, Any]) -> list[Path]:
-    """Write everything into out_dir (created if needed); returns the paths written."""
+def write_report(
+    out_dir: Path, runs: Runs, claims: Sequence[ClaimResult], settings: Mapping[str, Any], jobs: int = 1
+) -> list[Path]:
+    """Write everything into out_dir (created if needed); returns the paths written (report.md first)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    figures = write_figures(out_dir, runs)
+    figures = write_figures(out_dir, runs, jobs)
     results_path = out_dir / "results.json"
     results_path.write_text(json.dumps(results_document(runs, claims, settings), indent=2, allow_nan=False))
     report_path = out_dir / "report.md"
@@ -94,7 +101,7 @@ def _pendulum_rows(runs: Runs) -> Iterable[list[Any]]:
         m = run["metrics"]
         yield [
             key,
-            m["max_abs_x1_rad"],
+            f"{m['max_abs_x1_rad']:.5f}",
             m["reached_delta_t_s"],
             m["s_coarse_settled_t_s"],
             m["s_fine_settled_t_s"],
@@ -201,6 +208,7 @@ def _phase(ax: Axes, runs: Runs, controller: str, x0s: Sequence[tuple[float, flo
 
 
 def _x1(ax: Axes, runs: Runs, keys: Mapping[str, str], t_max_s: float | None = None, title: str = "") -> None:
+    """x1(t) with the constraint band; zoomed (t_max_s) plots scale to the data and the nearer edge of ±δ."""
     for label, key in keys.items():
         trace = _trace(runs, key)
         ax.plot(trace["t_s"], trace["x1_rad"], lw=0.9, label=label)
@@ -208,52 +216,60 @@ def _x1(ax: Axes, runs: Runs, keys: Mapping[str, str], t_max_s: float | None = N
         ax.axhline(edge, color="r", ls="--", lw=0.8)
     ax.axhspan(-DELTA_RAD, DELTA_RAD, color="g", alpha=0.05)
     if t_max_s is not None:
-        ax.set_xlim(0.0, t_max_s)
+        shown = [
+            x for key in keys.values() for t, x in zip(_trace(runs, key)["t_s"], _trace(runs, key)["x1_rad"])
+            if t <= t_max_s
+        ]  # fmt: skip
+        low, high = min(shown), max(shown)
+        low = min(low, -DELTA_RAD) if low < 0.0 else low
+        high = max(high, DELTA_RAD) if high > 0.0 else high
+        pad = 0.05 * (high - low)
+        ax.set(xlim=(0.0, t_max_s), ylim=(low - pad, high + pad))
     ax.set(xlabel="t (s)", ylabel="x1 (rad)", title=title or "x1(t), constraint ±δ")
     ax.legend(fontsize=7)
 
 
-def _u_full(ax: Axes, runs: Runs, keys: Mapping[str, str], signal: str = "u") -> None:
+def _u_scale(ax: Axes, symlog: bool) -> None:
+    """Kilonewton peaks beside a ±30 N switching band need a symmetric log axis (linear within ±100 N)."""
+    if symlog:
+        ax.set_yscale("symlog", linthresh=U_LINEAR_RANGE_N)
+    ax.set_ylabel("u (N), symlog beyond ±100" if symlog else "u (N)")
+
+
+def _u_full(ax: Axes, runs: Runs, keys: Mapping[str, str], symlog: bool = True) -> None:
     for label, key in keys.items():
-        band = _trace(runs, key)["envelopes"][signal]
-        ax.fill_between(band["t_s"], band["min"], band["max"], step="post", alpha=0.5, label=label, lw=0.5)
-    ax.set_yscale("symlog", linthresh=50.0)
-    ax.set(xlabel="t (s)", ylabel="u (N), symlog", title="u(t), min/max envelope")
+        band = _trace(runs, key)["envelopes"]["u"]
+        ax.fill_between(band["t_s"], band["min"], band["max"], alpha=0.5, label=label, lw=0.5)
+    _u_scale(ax, symlog)
+    ax.set(xlabel="t (s)", title="u(t), min/max envelope")
     ax.legend(fontsize=7)
 
 
-def _u_zoom(ax: Axes, runs: Runs, keys: Mapping[str, str], signal: str = "u") -> None:
+def _u_zoom(ax: Axes, runs: Runs, keys: Mapping[str, str]) -> None:
     for label, key in keys.items():
         early = _trace(runs, key)["early"]
-        ax.plot([t * 1e3 for t in early["t_s"]], early[signal], lw=0.8, label=label)
-    ax.set(xlabel="t (ms)", ylabel="u (N)", title="u(t), first 50 ms")
+        ax.plot([t * 1e3 for t in early["t_s"]], early["u"], lw=0.7, label=label)
+    _u_scale(ax, symlog=True)
+    ax.set(xlabel="t (ms)", title="u(t), first 50 ms (every sample)")
     ax.legend(fontsize=7)
 
 
-def _save(fig: plt.Figure, out_dir: Path, name: str) -> Path:
-    path = out_dir / name
-    fig.tight_layout()
-    fig.savefig(path, dpi=FIGURE_DPI)
-    plt.close(fig)
-    return path
-
-
-def _fig_phase(out_dir: Path, runs: Runs, controller: str, x0s: Sequence[tuple[float, float]], name: str) -> Path:
+def _phase_figure(runs: Runs, controller: str, x0s: Sequence[tuple[float, float]]) -> plt.Figure:
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     _phase(left, runs, controller, x0s)
     _x1(right, runs, {_x0_label(x0): pendulum_key(controller, x0) for x0 in x0s}, title=f"{controller}: x1(t), ±δ")
-    return _save(fig, out_dir, name)
+    return fig
 
 
-def _fig_control(out_dir: Path, runs: Runs, keys: Mapping[str, str], name: str, x1_zoom_s: float) -> Path:
+def _control_figure(runs: Runs, keys: Mapping[str, str], x1_zoom_s: float) -> plt.Figure:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     _x1(axes[0], runs, keys, t_max_s=x1_zoom_s, title=f"x1(t) from (0.5, 0.8), first {x1_zoom_s:g} s, ±δ")
     _u_full(axes[1], runs, keys)
     _u_zoom(axes[2], runs, keys)
-    return _save(fig, out_dir, name)
+    return fig
 
 
-def _fig_comparison(out_dir: Path, runs: Runs) -> Path:
+def _comparison_noise_figure(runs: Runs) -> plt.Figure:
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     _x1(left, runs, {c: pendulum_key(c, BOUNDARY_X0) for c in ("u3", "u5", "u6")}, t_max_s=3.0,
         title="u3, u5, u6 from (0.5, 0.8): x1(t), ±δ")  # fmt: skip
@@ -263,14 +279,14 @@ def _fig_comparison(out_dir: Path, runs: Runs) -> Path:
     right.set_ylim(-0.05, 0.05)
     right.set(xlabel="t (s)", ylabel="s (rad)", title="u3 from (0.5, 0.8) with white noise on ẋ2")
     right.legend(fontsize=7)
-    return _save(fig, out_dir, "fig9_u3_u5_u6_noise.png")
+    return fig
 
 
-def _fig_first_order(out_dir: Path, runs: Runs) -> Path:
+def _first_order_figure(runs: Runs) -> plt.Figure:
     fig, axes = plt.subplots(len(FIRST_ORDER_B_READINGS), 3, figsize=(15, 3.6 * len(FIRST_ORDER_B_READINGS)),
                              squeeze=False)  # fmt: skip
     for row, reading in zip(axes, FIRST_ORDER_B_READINGS):
-        keys = {c: first_order_key(c, reading) for c in ("u1", "u2")}
+        keys = {c: first_order_key(c, reading) for c in FIRST_ORDER_PLOTTED}
         reference = _trace(runs, keys["u1"])
         row[0].plot(reference["t_s"], reference["x_d"], "k--", lw=1.0, label="x_d")
         for label, key in keys.items():
@@ -279,32 +295,68 @@ def _fig_first_order(out_dir: Path, runs: Runs) -> Path:
             row[1].plot(trace["t_s"], trace["s"], lw=0.8, label=label)
         row[0].set(xlabel="t (s)", ylabel="x", title=f"b = {reading}: x vs x_d")
         row[1].set(xlabel="t (s)", ylabel="s = x − x_d", title=f"b = {reading}: s(t)")
-        _u_full(row[2], runs, keys)
+        _u_full(row[2], runs, keys, symlog=False)
         row[2].set_title(f"b = {reading}: u(t), min/max envelope")
         for ax in row[:2]:
             ax.legend(fontsize=7)
-    return _save(fig, out_dir, "fig4_5_first_order.png")
+    return fig
 
 
-def write_figures(out_dir: Path, runs: Runs) -> list[Path]:
-    """The paper's figures, redrawn from this run: Figs. 4/5 (first order), 6–12 (pendulum)."""
+@dataclass(frozen=True)
+class FigureSpec:
+    """One PNG: its file name, the runs whose traces it draws, and the function that draws it from them."""
+
+    filename: str
+    keys: tuple[str, ...]
+    draw: Callable[[Runs], plt.Figure]
+
+
+def figure_specs() -> list[FigureSpec]:
+    """The paper's figures, redrawn: Figs. 4/5 (first order), 6–12 (pendulum)."""
     boundary_u3_u4 = {
         "u3": pendulum_key("u3", BOUNDARY_X0),
         "u4": pendulum_key("u4", BOUNDARY_X0),
         f"u4, {THETA_N0_VARIANT.label}": pendulum_key("u4", BOUNDARY_X0, THETA_N0_VARIANT.label),
     }
     boundary_u7_u8 = {c: pendulum_key(c, BOUNDARY_X0) for c in ("u7", "u8")}
+
+    def phase(filename: str, controller: str, x0s: Sequence[tuple[float, float]]) -> FigureSpec:
+        keys = tuple(pendulum_key(controller, x0) for x0 in x0s)
+        return FigureSpec(filename, keys, partial(_phase_figure, controller=controller, x0s=x0s))
+
+    def control(filename: str, keys: Mapping[str, str]) -> FigureSpec:
+        return FigureSpec(filename, tuple(keys.values()), partial(_control_figure, keys=keys, x1_zoom_s=0.3))
+
+    first_order = tuple(first_order_key(c, r) for c in FIRST_ORDER_PLOTTED for r in FIRST_ORDER_B_READINGS)
+    comparison = tuple(pendulum_key(c, BOUNDARY_X0) for c in ("u3", "u5", "u6")) + tuple(
+        noise_key(level) for level in NOISE_LEVELS_RAD_S2
+    )
     return [
-        _fig_first_order(out_dir, runs),
-        _fig_phase(out_dir, runs, "u3", PAPER_X0_S3_2, "fig6_7a_u3_phase.png"),
-        _fig_control(out_dir, runs, boundary_u3_u4, "fig7b_8_u3_u4.png", x1_zoom_s=0.3),
-        _fig_comparison(out_dir, runs),
-        _fig_phase(out_dir, runs, "u8", PAPER_X0_S3_3, "fig10_u8_phase.png"),
-        _fig_phase(out_dir, runs, "u7", PAPER_X0_S3_3, "fig11_u7_phase.png"),
-        _fig_control(out_dir, runs, boundary_u7_u8, "fig12_u7_u8.png", x1_zoom_s=0.3),
+        FigureSpec("fig4_5_first_order.png", first_order, _first_order_figure),
+        phase("fig6_7a_u3_phase.png", "u3", PAPER_X0_S3_2),
+        control("fig7b_8_u3_u4.png", boundary_u3_u4),
+        FigureSpec("fig9_u3_u5_u6_noise.png", tuple(dict.fromkeys(comparison)), _comparison_noise_figure),
+        phase("fig10_u8_phase.png", "u8", PAPER_X0_S3_3),
+        phase("fig11_u7_phase.png", "u7", PAPER_X0_S3_3),
+        control("fig12_u7_u8.png", boundary_u7_u8),
     ]
 
 
-def finite_or_none(value: float) -> float | None:
-    """JSON has no NaN/inf: map them to None."""
-    return value if math.isfinite(value) else None
+def render_figure(spec: FigureSpec, runs: Runs, out_dir: Path) -> Path:
+    """Draw one figure from (at least) its runs and save it as PNG."""
+    fig = spec.draw(runs)
+    fig.tight_layout()
+    path = out_dir / spec.filename
+    fig.savefig(path, dpi=FIGURE_DPI)
+    plt.close(fig)
+    return path
+
+
+def write_figures(out_dir: Path, runs: Runs, jobs: int = 1) -> list[Path]:
+    """Every figure of figure_specs(); with jobs > 1 on a process pool, each worker getting only its traces."""
+    specs = figure_specs()
+    subsets = [{key: {"trace": runs[key]["trace"]} for key in spec.keys} for spec in specs]
+    if jobs <= 1:
+        return [render_figure(spec, subset, out_dir) for spec, subset in zip(specs, subsets)]
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=pool_context()) as pool:
+        return list(pool.map(render_figure, specs, subsets, [out_dir] * len(specs)))
