@@ -248,10 +248,7 @@ class PendulumController:
 
     @property
     def internals(self) -> ControllerInternals:
-        i = self._internals
-        return ControllerInternals(
-            float(i[I_S]), float(i[I_XI2]), float(i[I_PHI]), float(i[I_N_HAT]), float(i[I_M_HAT])
-        )
+        return ControllerInternals._make(self._internals.tolist()[I_S : I_M_HAT + 1])
 
     @property
     def violated(self) -> bool:
@@ -383,4 +380,4 @@ class FirstOrderController:
 
     @property
     def internals(self) -> FirstOrderInternals:
-        return FirstOrderInternals(*(float(v) for v in self._internals))
+        return FirstOrderInternals._make(self._internals.tolist())
