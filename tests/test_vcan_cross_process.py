@@ -1,0 +1,269 @@
+"""Across processes over a real SocketCAN vcan0: the plant emulator process (`python -m plant_emulator`) and the
+controller process (`fasmc-hil run --no-emulator --arm`) exchange frames; candump records the bus.
+
+Run with `make test-vcan` (tools/run-vcan-tests.sh): natively where the kernel has vcan0, else inside the
+tools/vcan-vm VM. The tests skip with a reason when there is no vcan0.
+
+Low rates on purpose: Python in the VM (software-emulated CPU) runs 15-50x slower than on the host, so the loop
+runs at 100 Hz, not 1 kHz. At 100 Hz a 100 N saturated brake overshoots by a lot each period; with the drive and
+the safety layer limited to 10 N, u7 from (0.1, 0) settles to |x1| < 0.02 rad in about a second (checked with
+fasmc_hil.simulation's HIL conditions: 100 Hz, ZOH, one period of delay, 4096 counts/rev). The drive watchdog
+and the controller's stale-feedback limit are widened to 0.5 s for the same reason (scheduling jitter in the
+guest), which is still far below the time it takes the pendulum to fall.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from fasmc_hil.protocol import (
+    Codec,
+    DriveStatus,
+    EncoderFeedback,
+    FaultCode,
+    ForceCommand,
+    NodeState,
+    RejectReason,
+    load_database,
+)
+
+CHANNEL = "vcan0"
+REPO = Path(__file__).resolve().parents[1]
+RATE_HZ = 100.0
+FORCE_LIMIT_N = 10.0
+X0 = (0.1, 0.0)
+WATCHDOG_TIMEOUT_S = 0.5
+STALE_FEEDBACK_PERIODS = 50  # 0.5 s at 100 Hz
+START_TIMEOUT_S = 150.0  # process start in the VM: imports plus loading the numba cache take tens of seconds
+STATUS_PERIOD_S = 0.1
+
+
+def _have_vcan0() -> bool:
+    return Path(f"/sys/class/net/{CHANNEL}").exists()
+
+
+pytestmark = [
+    pytest.mark.vcan,
+    pytest.mark.skipif(not _have_vcan0(), reason=f"no SocketCAN {CHANNEL} here: run `make test-vcan` (native or VM)"),
+    pytest.mark.timeout(420),
+]
+
+
+@pytest.fixture
+def out_dir(request: pytest.FixtureRequest, tmp_path: Path) -> Path:
+    """Where a test's logs go: $VCAN_TEST_OUT/<test> (the VM's shared OUTDIR) or pytest's tmp_path."""
+    base = os.environ.get("VCAN_TEST_OUT")
+    if not base:
+        return tmp_path
+    path = Path(base) / request.node.name
+    shutil.rmtree(path, ignore_errors=True)
+    path.mkdir(parents=True)
+    return path
+
+
+@pytest.fixture
+def processes() -> Iterator[list[subprocess.Popen]]:
+    """Processes a test starts; whatever is still running at the end is terminated, then killed."""
+    started: list[subprocess.Popen] = []
+    yield started
+    for process in started:
+        if process.poll() is None:
+            process.terminate()
+    for process in started:
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+@pytest.fixture
+def bus() -> Iterator[can.BusABC]:
+    """The test's own observer on vcan0."""
+    with can.Bus(interface="socketcan", channel=CHANNEL) as observer:
+        yield observer
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
+    return env
+
+
+def _start(processes: list, command: list[str], out: Path, name: str) -> subprocess.Popen:
+    process = subprocess.Popen(  # noqa: S603 - our own commands
+        command, cwd=REPO, env=_env(), stdout=open(out / f"{name}.stdout", "w"), stderr=open(out / f"{name}.log", "w")
+    )
+    processes.append(process)
+    return process
+
+
+def _start_candump(processes: list, out: Path) -> subprocess.Popen:
+    candump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=open(out / "candump.log", "w"))  # noqa: S603,S607
+    processes.append(candump)
+    time.sleep(0.5)  # candump binds its socket
+    return candump
+
+
+def _start_emulator(processes: list, out: Path) -> subprocess.Popen:
+    command = [
+        sys.executable, "-m", "plant_emulator", "--interface", "socketcan", "--channel", CHANNEL,
+        "--rate", str(RATE_HZ), "--drive-force-limit", str(FORCE_LIMIT_N),
+        "--drive-watchdog-timeout", str(WATCHDOG_TIMEOUT_S), "--x0", *map(str, X0),
+        "--counters-json", str(out / "emulator-counters.json"),
+    ]
+    return _start(processes, command, out, "emulator")
+
+
+def _start_controller(processes: list, out: Path, duration_s: float) -> subprocess.Popen:
+    command = [
+        sys.executable, "-m", "fasmc_hil.cli", "run", "--interface", "socketcan", "--channel", CHANNEL,
+        "--no-emulator", "--arm", "--controller", "u7", "--x0", *map(str, X0), "--duration", str(duration_s),
+        "--rate", str(RATE_HZ), "--force-limit", str(FORCE_LIMIT_N),
+        "--set", f"safety.stale_feedback_periods={STALE_FEEDBACK_PERIODS}",
+        "--set", f"loop.feedback_timeout_s={START_TIMEOUT_S}",
+        "--out", str(out / "run"), "--json",
+    ]
+    return _start(processes, command, out, "controller")
+
+
+def _wait_for_frame(bus: can.BusABC, arbitration_id: int, timeout_s: float, process: subprocess.Popen) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert process.poll() is None, f"{process.args[:3]} exited early with {process.returncode}"
+        msg = bus.recv(timeout=0.5)
+        if msg is not None and msg.arbitration_id == arbitration_id:
+            return
+    pytest.fail(f"no frame {arbitration_id:#x} on {CHANNEL} within {timeout_s} s")
+
+
+def _wait_for_drive(bus: can.BusABC, codec: Codec, timeout_s: float, predicate) -> list[tuple[float, DriveStatus]]:
+    """Drive heartbeats (with their bus timestamps) until one satisfies the predicate."""
+    seen = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = bus.recv(timeout=0.5)
+        if msg is not None and msg.arbitration_id == codec.frame_id(DriveStatus):
+            status = codec.decode(msg)
+            seen.append((msg.timestamp, status))
+            if predicate(status):
+                return seen
+    pytest.fail(f"the drive never reported the expected state; last: {seen[-3:]}")
+
+
+def _stop(process: subprocess.Popen, timeout_s: float = 60.0) -> int:
+    process.send_signal(signal.SIGTERM)
+    return process.wait(timeout=timeout_s)
+
+
+def _recorded(out: Path) -> list[can.Message]:
+    return list(can.LogReader(str(out / "candump.log")))
+
+
+def _cansend(frame: str) -> None:
+    subprocess.run(["cansend", CHANNEL, frame], check=True)  # noqa: S603,S607
+
+
+def test_a_short_run_converges_and_every_frame_on_the_bus_decodes_with_the_dbc(processes, bus, out_dir) -> None:
+    codec = Codec(1)
+    candump = _start_candump(processes, out_dir)
+    emulator = _start_emulator(processes, out_dir)
+    controller = _start_controller(processes, out_dir, duration_s=4.0)
+    _wait_for_frame(bus, codec.frame_id(EncoderFeedback), START_TIMEOUT_S, emulator)
+    assert controller.wait(timeout=START_TIMEOUT_S + 60) == 0, (out_dir / "controller.log").read_text()[-3000:]
+    metrics = json.loads((out_dir / "run" / "metrics.json").read_text())
+    assert metrics["outcome"] == "completed"
+    assert metrics["paper"]["reached_delta"] is False
+    assert metrics["paper"]["final_abs_x1_rad"] < 0.03  # converged (one count is 0.0015 rad)
+    assert metrics["frames"]["feedback"] > 0.5 * RATE_HZ * 4.0 and metrics["frames"]["rejected"] == 0
+    assert _stop(emulator) == 0
+    counters = json.loads((out_dir / "emulator-counters.json").read_text())
+    assert counters["rejected_total"] == 0 and counters["watchdog_trips"] == 0
+    assert counters["commands_accepted"] > 0.5 * RATE_HZ * 4.0
+    _stop(candump)
+
+    database = load_database()
+    recorded = _recorded(out_dir)
+    kinds = {}
+    for msg in recorded:
+        decoded = database.decode_message(msg.arbitration_id, msg.data)  # cantools, straight from the DBC
+        assert decoded, msg
+        frame = codec.decode(msg)  # and the E2E CRC / ranges
+        kinds[type(frame).__name__] = kinds.get(type(frame).__name__, 0) + 1
+    assert set(kinds) == {"EncoderFeedback", "ForceCommand", "DriveStatus", "ControllerStatus"}
+    assert kinds["EncoderFeedback"] >= 0.95 * counters["encoder_frames_sent"]  # candump saw (nearly) all
+
+
+def test_killing_the_controller_makes_the_emulators_watchdog_zero_the_force(processes, bus, out_dir) -> None:
+    codec = Codec(1)
+    candump = _start_candump(processes, out_dir)
+    emulator = _start_emulator(processes, out_dir)
+    controller = _start_controller(processes, out_dir, duration_s=120.0)
+    _wait_for_drive(bus, codec, 2 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED)
+    time.sleep(1.0)  # the loop runs
+    controller.kill()
+    controller.wait()
+    faulted = _wait_for_drive(bus, codec, 10.0, lambda s: s.state is NodeState.FAULT)[-1][1]
+    assert faulted.fault is FaultCode.WATCHDOG and faulted.applied_force_n == 0.0
+    time.sleep(0.3)
+
+    # malformed frames on the drive's command id are counted and rejected; the emulator keeps running
+    good = codec.encode(ForceCommand(0.0, enable=False, counter=3)).data.hex()
+    bad_crc = f"{int(good[:2], 16) ^ 0xFF:02x}" + good[2:]
+    command_id = f"{codec.frame_id(ForceCommand):03X}"
+    for frame in (f"{command_id}#{good[:12]}", f"{command_id}#{bad_crc}", f"{command_id}#R",
+                  f"{command_id}#{good}", f"{command_id}#{good}"):
+        _cansend(frame)
+    _wait_for_drive(bus, codec, 5.0, lambda s: s.rejected_frames >= 4)
+    assert emulator.poll() is None
+    assert _stop(emulator) == 0
+    _stop(candump)
+    counters = json.loads((out_dir / "emulator-counters.json").read_text())
+    assert counters["watchdog_trips"] == 1
+    assert counters["rejected"] == {"length": 1, "crc": 1, "not_data_frame": 1, "repeated_counter": 1}
+
+    recorded = _recorded(out_dir)  # kernel timestamps of the frames as candump saw them
+    first_fault_s = min(m.timestamp for m in recorded if m.arbitration_id == codec.frame_id(DriveStatus)
+                        and codec.decode(m).state is NodeState.FAULT)
+    last_command_s = max(m.timestamp for m in recorded
+                         if m.arbitration_id == codec.frame_id(ForceCommand) and m.timestamp < first_fault_s)
+    silence_s = first_fault_s - last_command_s  # the watchdog trips, the next heartbeat reports it
+    assert WATCHDOG_TIMEOUT_S <= silence_s <= WATCHDOG_TIMEOUT_S + STATUS_PERIOD_S + 0.3
+
+
+def test_killing_the_emulator_makes_the_controller_fault_on_stale_feedback(processes, bus, out_dir) -> None:
+    codec = Codec(1)
+    emulator = _start_emulator(processes, out_dir)
+    controller = _start_controller(processes, out_dir, duration_s=120.0)
+    _wait_for_drive(bus, codec, 2 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED)
+    time.sleep(1.0)
+
+    # malformed feedback frames are counted and rejected by the controller, which keeps running
+    good = codec.encode(EncoderFeedback(0, 0, counter=0)).data.hex()
+    feedback_id = f"{codec.frame_id(EncoderFeedback):03X}"
+    for frame in (f"{feedback_id}#{good[:8]}", f"{feedback_id}#{good[:-2]}{int(good[-2:], 16) ^ 1:02x}"):
+        _cansend(frame)
+    time.sleep(0.5)
+    assert controller.poll() is None
+
+    emulator.kill()
+    emulator.wait()
+    assert controller.wait(timeout=60) == 1, (out_dir / "controller.log").read_text()[-3000:]  # faulted
+    metrics = json.loads((out_dir / "run" / "metrics.json").read_text())
+    assert metrics["outcome"] == "faulted"
+    assert metrics["safety"]["fault"] == FaultCode.STALE_FEEDBACK.name
+    assert metrics["frames"]["rejected_by_reason"][RejectReason.LENGTH.value] == 1
+    assert metrics["frames"]["rejected_by_reason"][RejectReason.CRC.value] == 1
+    events = [json.loads(line) for line in (out_dir / "run" / "events.jsonl").read_text().splitlines()]
+    assert any(e.get("fault") == FaultCode.STALE_FEEDBACK.name for e in events)
