@@ -17,7 +17,7 @@ from typing import Any
 
 from api.fanout import END_EVENT, Decimator, Fanout
 from api.observability import RunObserver
-from api.states import FINAL_STATES
+from api.states import FINAL_STATES, RUN_STATES
 from api.store import RunRecord, RunStore
 from api.worker import STOP_MESSAGE, run_worker
 from fasmc_hil.config import RunConfig
@@ -80,13 +80,14 @@ class WorkerManager:
         try:
             process.start()
         except Exception as exc:
-            self._finish(run_id, "failed", f"worker process could not start: {exc}", fault_reason=str(exc))
+            self._finish(run_id, "failed", f"worker process could not start: {exc}")
             raise
         finally:
             stop_reader.close()
         active = _ActiveRun(run_id, process, stop_writer, events, Decimator(self._stream_max_rate_hz))
         with self._lock:
             self._active[run_id] = active
+        self._observer.run_started(run_id, run_dir / "trace.csv")
         self._advance(run_id, "starting", f"worker process {process.pid} started")
         reader = threading.Thread(target=self._follow, args=(active,), name=f"reader-{run_id[:8]}", daemon=True)
         with self._lock:
@@ -157,11 +158,7 @@ class WorkerManager:
             active.running = True
             self._advance(active.run_id, "running", "run loop reporting")
         if kind == "state":
-            state, reason = payload
-            self._store.record_safety_state(active.run_id, state, reason)
-            self._fanout.publish(
-                active.run_id, {"event": "state", "data": {"scope": "safety", "state": state, "reason": reason}}
-            )
+            self._on_reported_state(active.run_id, *payload)
         elif kind == "telemetry":
             (sample,) = payload
             if active.decimator.admit(float(sample.get("t", 0.0))):
@@ -169,22 +166,33 @@ class WorkerManager:
         elif kind == "metrics":
             (snapshot,) = payload
             self._store.set_metrics(active.run_id, snapshot)
-            self._observer.snapshot(active.run_id, snapshot)
+            self._observer.update(active.run_id, snapshot)
             self._fanout.publish(active.run_id, {"event": "metrics", "data": snapshot})
         elif kind == "result":
             (metrics,) = payload
             self._store.set_metrics(active.run_id, metrics)
-            self._observer.snapshot(active.run_id, metrics)
             outcome = str(metrics.get("outcome", "failed"))
             state = outcome if outcome in FINAL_STATES else "failed"
-            reason = str(metrics.get("outcome_reason") or f"run {outcome}")
-            self._finish(active.run_id, state, reason, fault_reason=metrics.get("fault_reason"))
+            reason = str(metrics.get("reason") or f"run {outcome}")
+            self._finish(active.run_id, state, reason)
             return True
         elif kind == "error":
             (text,) = payload
-            self._finish(active.run_id, "failed", text, fault_reason=text)
+            self._finish(active.run_id, "failed", text)
             return True
         return False
+
+    def _on_reported_state(self, run_id: str, state: str, reason: str) -> None:
+        """The run's own lifecycle (lower case) moves the record on; final ones wait for the result, which
+        carries the final metrics. Safety states (NodeState names) are recorded and streamed."""
+        if state in RUN_STATES:
+            if state in ("running", "stopping"):
+                self._advance(run_id, state, reason)
+        else:
+            self._store.record_safety_state(run_id, state, reason)
+            self._fanout.publish(
+                run_id, {"event": "state", "data": {"scope": "safety", "state": state, "reason": reason}}
+            )
 
     def _advance(self, run_id: str, state: str, reason: str, fault_reason: str | None = None) -> None:
         if self._store.advance(run_id, state, reason, fault_reason):
@@ -193,8 +201,11 @@ class WorkerManager:
     def _publish_state(self, run_id: str, state: str, reason: str) -> None:
         self._fanout.publish(run_id, {"event": "state", "data": {"scope": "run", "state": state, "reason": reason}})
 
-    def _finish(self, run_id: str, state: str, reason: str, fault_reason: str | None = None) -> None:
-        self._advance(run_id, state, reason, fault_reason)
+    def _finish(self, run_id: str, state: str, reason: str) -> None:
+        """Record the final state (a fault or failure also as the fault reason, unless one is known) and end
+        the run's streams. Its live figures leave the Prometheus exposition before the state turns final."""
+        self._observer.run_ended(run_id)
+        self._advance(run_id, state, reason, reason if state in ("faulted", "failed") else None)
         record = self._store.get(run_id)
         final_state = record.state if record else state
         self._fanout.publish(run_id, {"event": END_EVENT, "data": {"state": final_state}})

@@ -1,37 +1,144 @@
-"""Prometheus figures of the service: runs by state, the active runs' loop figures, HTTP requests.
+"""Prometheus figures of the service: runs by state, the active runs' loop timing and counters, HTTP requests.
 
-Each app has its own registry (several apps can live in one process, as in the tests). Run figures are read
-at scrape time from the latest ~1 Hz snapshot a run reported, so the reader threads only store a dict.
+Each app has its own registry (several apps can live in one process, as in the tests). Loop timing comes from
+the per-cycle `period_error_s` and `compute_s` columns the run appends to its trace.csv, read incrementally by
+the run's reader thread about once a second; counters come from the run's ~1 Hz metrics snapshot.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pa_csv
 from prometheus_client import CollectorRegistry, Counter, Histogram
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily, Metric
 from prometheus_client.registry import Collector
 
 from api.states import RUN_STATES
 
+#: Histogram bucket upper bounds (s) for loop period error and compute time; +Inf is implicit.
+TIMING_BUCKETS_S = (5e-6, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2)
+TIMING_COLUMNS = {"period_error": "period_error_s", "compute_time": "compute_s"}
+_MAX_TAIL_BYTES = 8 << 20
+
+
+class TraceTimingTail:
+    """Reads the timing columns of the rows appended to a trace.csv since the previous call (whole lines only)."""
+
+    def __init__(self, path: Path) -> None:
+        self._path = path
+        self._offset = 0
+        self._columns: list[str] | None = None
+
+    def poll(self) -> dict[str, np.ndarray]:
+        """{"period_error": seconds, "compute_time": seconds} of the new rows (empty dict when none)."""
+        try:
+            with self._path.open("rb") as trace:
+                trace.seek(self._offset)
+                data = trace.read(_MAX_TAIL_BYTES)
+        except FileNotFoundError:
+            return {}
+        data = data[: data.rfind(b"\n") + 1]
+        self._offset += len(data)
+        if self._columns is None and data:
+            header, _, data = data.partition(b"\n")
+            self._columns = header.decode().strip().split(",")
+        wanted = [column for column in TIMING_COLUMNS.values() if column in (self._columns or ())]
+        if not data or not wanted:
+            return {}
+        table = pa_csv.read_csv(
+            pa.py_buffer(data),
+            read_options=pa_csv.ReadOptions(column_names=self._columns),
+            convert_options=pa_csv.ConvertOptions(
+                include_columns=wanted, column_types={column: pa.float64() for column in wanted}
+            ),
+        )
+        return {
+            name: table[column].to_numpy(zero_copy_only=False)
+            for name, column in TIMING_COLUMNS.items()
+            if column in wanted
+        }
+
+
+@dataclass
+class TimingHistogram:
+    """Cumulative Prometheus-style buckets of durations (s); NaNs (cycles without a figure) are skipped."""
+
+    counts: np.ndarray = field(default_factory=lambda: np.zeros(len(TIMING_BUCKETS_S) + 1, dtype=np.int64))
+    sum_s: float = 0.0
+
+    def add(self, values_s: np.ndarray) -> None:
+        values_s = values_s[np.isfinite(values_s)]
+        indices = np.searchsorted(TIMING_BUCKETS_S, values_s, side="left")  # le semantics: v <= bound
+        self.counts += np.bincount(indices, minlength=self.counts.size)
+        self.sum_s += float(values_s.sum())
+
+    def buckets(self) -> list[tuple[str, float]]:
+        cumulative = np.cumsum(self.counts)
+        bounds = [repr(bound) for bound in TIMING_BUCKETS_S] + ["+Inf"]
+        return list(zip(bounds, cumulative.tolist(), strict=True))
+
+
+@dataclass
+class _RunFigures:
+    tail: TraceTimingTail
+    snapshot: dict[str, Any] = field(default_factory=dict)
+    timing: dict[str, TimingHistogram] = field(
+        default_factory=lambda: {name: TimingHistogram() for name in TIMING_COLUMNS}
+    )
+
+
+def _section(snapshot: dict[str, Any], section: str) -> dict[str, Any]:
+    return snapshot.get(section) or {}
+
+
+#: (metric name, help, how to read it from a metrics snapshot: keys as in metrics.json) of the active runs.
+RUN_COUNTERS: tuple[tuple[str, str, Callable[[dict[str, Any]], Any]], ...] = (
+    ("fasmc_loop_overruns", "Loop periods that overran (active run)", lambda m: _section(m, "loop").get("overruns")),
+    ("fasmc_frames_lost", "Feedback frames lost: alive-counter gaps (active run)",
+     lambda m: _section(m, "frames").get("lost")),
+    ("fasmc_frames_rejected", "Frames rejected as malformed (active run)",
+     lambda m: _section(m, "frames").get("rejected")),
+    ("fasmc_safety_trips", "Safety-layer trips (active run)",
+     lambda m: sum(_section(m, "safety").get("trips", {}).values()) if "safety" in m else None),
+    ("fasmc_safety_interventions", "Cycles in which the safety layer changed the force (active run)",
+     lambda m: _section(m, "safety").get("interventions")),
+)
+
 
 class RunObserver(Collector):
-    """Holds each active run's latest metrics snapshot and exposes it as Prometheus metric families."""
+    """Per active run: its timing histograms and latest snapshot, exposed as Prometheus metric families."""
 
     def __init__(self, count_runs_by_state: Callable[[], Mapping[str, int]]) -> None:
         self._count_runs_by_state = count_runs_by_state
         self._lock = threading.Lock()
-        self._snapshots: dict[str, dict[str, Any]] = {}
+        self._runs: dict[str, _RunFigures] = {}
 
-    def snapshot(self, run_id: str, snapshot: dict[str, Any]) -> None:
+    def run_started(self, run_id: str, trace_path: Path) -> None:
         with self._lock:
-            self._snapshots[run_id] = snapshot
+            self._runs[run_id] = _RunFigures(TraceTimingTail(trace_path))
+
+    def update(self, run_id: str, snapshot: dict[str, Any]) -> None:
+        """Take a new snapshot and the trace rows written since the last one (called from the reader thread)."""
+        with self._lock:
+            figures = self._runs.get(run_id)
+        if figures is None:
+            return
+        new_rows = figures.tail.poll()
+        with self._lock:
+            figures.snapshot = snapshot
+            for name, values in new_rows.items():
+                figures.timing[name].add(values)
 
     def run_ended(self, run_id: str) -> None:
         with self._lock:
-            self._snapshots.pop(run_id, None)
+            self._runs.pop(run_id, None)
 
     def collect(self) -> Iterator[Metric]:
         counts = self._count_runs_by_state()
@@ -40,48 +147,24 @@ class RunObserver(Collector):
             runs.add_metric([state], counts.get(state, 0))
         yield runs
         with self._lock:
-            snapshots = dict(self._snapshots)
-        yield from active_run_families(snapshots)
-
-
-def _histogram(name: str, documentation: str, key: str, snapshots: dict[str, dict[str, Any]]) -> Metric:
-    family = HistogramMetricFamily(name, documentation, labels=["run_id"])
-    for run_id, snapshot in snapshots.items():
-        histogram = snapshot.get(key)
-        if not histogram:
-            continue
-        cumulative, buckets = 0, []
-        for upper_s, count in zip(histogram["upper_bounds_s"], histogram["counts"], strict=True):
-            cumulative += int(count)
-            buckets.append((repr(float(upper_s)) if upper_s != float("inf") else "+Inf", cumulative))
-        if buckets[-1][0] != "+Inf":
-            buckets.append(("+Inf", cumulative))
-        family.add_metric([run_id], buckets, sum_value=float(histogram.get("sum_s", 0.0)))
-    return family
-
-
-_RUN_COUNTERS = (
-    ("fasmc_loop_overruns", "Loop periods that overran their deadline (active run)", "overruns"),
-    ("fasmc_frames_lost", "Feedback frames lost (alive-counter gaps, active run)", "frames_lost"),
-    ("fasmc_frames_rejected", "Frames rejected as malformed (active run)", "frames_rejected"),
-    ("fasmc_safety_trips", "Safety-layer trips (active run)", "safety_trips"),
-)
-
-
-def active_run_families(snapshots: dict[str, dict[str, Any]]) -> Iterator[Metric]:
-    """Metric families of the active runs' snapshots (pure: snapshots in, families out)."""
-    yield _histogram(
-        "fasmc_loop_period_error_seconds", "Loop period error of the active run", "period_error_histogram", snapshots
-    )
-    yield _histogram(
-        "fasmc_loop_compute_time_seconds", "Loop compute time of the active run", "compute_time_histogram", snapshots
-    )
-    for name, documentation, key in _RUN_COUNTERS:
-        family = CounterMetricFamily(name, documentation, labels=["run_id"])
-        for run_id, snapshot in snapshots.items():
-            if key in snapshot:
-                family.add_metric([run_id], float(snapshot[key]))
-        yield family
+            timing = {run_id: {k: (v.buckets(), v.sum_s) for k, v in f.timing.items()} for run_id, f in self._runs.items()}
+            snapshots = {run_id: dict(figures.snapshot) for run_id, figures in self._runs.items()}
+        for name in TIMING_COLUMNS:
+            family = HistogramMetricFamily(
+                f"fasmc_loop_{name}_seconds", f"Loop {name.replace('_', ' ')} per cycle of the active run",
+                labels=["run_id"],
+            )
+            for run_id, histograms in timing.items():
+                buckets, sum_s = histograms[name]
+                family.add_metric([run_id], buckets, sum_value=sum_s)
+            yield family
+        for metric_name, documentation, extract in RUN_COUNTERS:
+            family = CounterMetricFamily(metric_name, documentation, labels=["run_id"])
+            for run_id, snapshot in snapshots.items():
+                value = extract(snapshot)
+                if value is not None:
+                    family.add_metric([run_id], float(value))
+            yield family
 
 
 class HttpMetrics:

@@ -160,7 +160,7 @@ class RunStore:
         with self._lock:
             cursor = self._db.execute(
                 "UPDATE runs SET state = ?, state_reason = ?,"
-                " fault_reason = COALESCE(?, fault_reason),"
+                " fault_reason = COALESCE(fault_reason, ?),"
                 " started_at = CASE WHEN ? = 'running' THEN ? ELSE started_at END,"
                 " ended_at = CASE WHEN ? THEN ? ELSE ended_at END"
                 f" WHERE id = ? AND state IN ({placeholders})",
@@ -171,9 +171,13 @@ class RunStore:
             return cursor.rowcount > 0
 
     def record_safety_state(self, run_id: str, state: str, reason: str) -> None:
-        """Keep the latest safety/run-loop state reported by the run, and its history."""
+        """Keep the latest safety state reported by the run and its history; the first fault's reason stays."""
+        fault_reason = reason if state.upper().startswith("FAULT") else None
         with self._lock:
-            self._db.execute("UPDATE runs SET safety_state = ? WHERE id = ?", (state, run_id))
+            self._db.execute(
+                "UPDATE runs SET safety_state = ?, fault_reason = COALESCE(fault_reason, ?) WHERE id = ?",
+                (state, fault_reason, run_id),
+            )
             self._log_change(run_id, "safety", state, reason)
 
     def set_metrics(self, run_id: str, metrics: dict[str, Any]) -> None:

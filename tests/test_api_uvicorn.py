@@ -1,0 +1,126 @@
+"""The real service under uvicorn as a subprocess on a free loopback port: a whole run driven over HTTP with
+its SSE stream, concurrent starts on one channel, and a service killed with a run active."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import uuid
+from pathlib import Path
+
+import httpx
+import pytest
+from api_testing import FINAL_STATES, run_config, serve, wait_for, wait_for_state
+
+pytestmark = pytest.mark.slow
+
+
+def _read_stream(client: httpx.Client, run_id: str) -> list[tuple[str, dict]]:
+    """All events of /runs/{id}/stream until the server ends it."""
+    events, event = [], "message"
+    with client.stream("GET", f"/runs/{run_id}/stream", timeout=httpx.Timeout(30.0)) as response:
+        assert response.status_code == 200
+        assert response.headers["content-type"].startswith("text/event-stream")
+        for line in response.iter_lines():
+            if line.startswith("event:"):
+                event = line.removeprefix("event:").strip()
+            elif line.startswith("data:"):
+                events.append((event, json.loads(line.removeprefix("data:").strip())))
+    return events
+
+
+def test_a_whole_run_over_http_with_its_live_stream(tmp_path: Path) -> None:
+    with serve(tmp_path) as service, service.client() as client:
+        created = client.post("/runs", json=run_config(f"e2e-{uuid.uuid4().hex[:6]}", duration_s=2.0, rate_hz=1000.0))
+        assert created.status_code == 201, created.text
+        run_id = created.json()["id"]
+        assert created.headers["location"] == f"/runs/{run_id}"
+
+        events = _read_stream(client, run_id)
+
+        names = [name for name, _ in events]
+        assert names[-1] == "end" and events[-1][1]["state"] == "completed"
+        run_states = [data["state"] for name, data in events if name == "state" and data["scope"] == "run"]
+        assert run_states[-1] == "completed" and "running" in run_states
+        telemetry = [data for name, data in events if name == "telemetry"]
+        assert {"t", "x1", "x2", "cart_x", "force_n", "s"} <= set(telemetry[0])
+        t = [sample["t"] for sample in telemetry]
+        assert t == sorted(t)
+        rate_hz = (len(t) - 1) / (t[-1] - t[0])
+        assert 15.0 <= rate_hz <= 55.0, rate_hz  # decimated to about 20-50 Hz of run time
+        assert max(abs(sample["x1"]) for sample in telemetry) < 0.51
+        assert any(name == "metrics" for name in names)
+
+        record = client.get(f"/runs/{run_id}").json()
+        assert record["state"] == "completed"
+        assert client.get(f"/runs/{run_id}/metrics").json()["final"] is True
+        assert client.get(f"/runs/{run_id}/trace", params={"decimate": 100}).text.count("\n") >= 19
+        # a finished run's stream says so and ends at once
+        assert [name for name, _ in _read_stream(client, run_id)] == ["state", "end"]
+
+
+def test_concurrent_starts_on_one_channel_exactly_one_wins(tmp_path: Path) -> None:
+    channel = f"race-{uuid.uuid4().hex[:6]}"
+    n_clients = 8
+    barrier = threading.Barrier(n_clients)
+    responses: list[httpx.Response] = []
+    lock = threading.Lock()
+    with serve(tmp_path) as service:
+
+        def start() -> None:
+            with service.client() as client:
+                barrier.wait()
+                response = client.post("/runs", json=run_config(channel, duration_s=30.0, rate_hz=200.0))
+            with lock:
+                responses.append(response)
+
+        threads = [threading.Thread(target=start) for _ in range(n_clients)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(60)
+        statuses = sorted(response.status_code for response in responses)
+        assert statuses == [201] + [409] * (n_clients - 1), statuses
+        winner = next(response.json()["id"] for response in responses if response.status_code == 201)
+        assert {response.json()["active_run"] for response in responses if response.status_code == 409} == {winner}
+        with service.client() as client:
+            assert client.get("/runs").json()["total"] == 1
+            client.post(f"/runs/{winner}/stop")
+            assert wait_for_state(client, winner, FINAL_STATES)["state"] == "stopped"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_a_run_active_when_the_service_is_killed_is_failed_at_restart_and_keeps_its_data(tmp_path: Path) -> None:
+    with serve(tmp_path) as service, service.client() as client:
+        run_id = client.post("/runs", json=run_config(f"kill-{uuid.uuid4().hex[:6]}", duration_s=60.0)).json()["id"]
+        wait_for_state(client, run_id, {"running"})
+
+        def enough_trace_rows() -> bool:
+            return client.get(f"/runs/{run_id}/metrics").json()["metrics"].get("trace", {}).get("rows", 0) >= 200
+
+        wait_for(enough_trace_rows, 30.0, "trace rows")
+        started = next(c for c in client.get(f"/runs/{run_id}").json()["history"] if c["state"] == "starting")
+        worker_pid = int(started["reason"].split()[2])
+        service.kill()
+
+    # the orphaned worker notices that the service is gone and ends its run in a controlled way
+    wait_for(lambda: not _pid_alive(worker_pid), 20.0, "the orphaned worker to stop")
+    rows_before_restart = (tmp_path / "runs" / run_id / "trace.csv").read_text().count("\n")
+
+    with serve(tmp_path) as service, service.client() as client:
+        record = client.get(f"/runs/{run_id}").json()
+        assert record["state"] == "failed"
+        assert "service stopped while this run was active" in record["fault_reason"]
+        assert record["ended_at"] is not None
+        trace = client.get(f"/runs/{run_id}/trace")
+        assert trace.status_code == 200 and trace.text.count("\n") == rows_before_restart > 100
+        assert client.get(f"/runs/{run_id}/canlog").status_code == 200
+        assert client.get("/runs", params={"state": "failed"}).json()["total"] == 1
