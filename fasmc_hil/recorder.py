@@ -298,6 +298,7 @@ class RunRecorder:
             return
         while self._frames:
             msg = self._frames.popleft()
+            msg.channel = None  # both logs name the run's one channel themselves (BLF needs a number)
             self._candump.on_message_received(msg)
             self._blf.on_message_received(msg)
         self._candump.file.flush()

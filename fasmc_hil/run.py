@@ -26,7 +26,7 @@ from typing import Any
 import can
 
 from fasmc_hil.config import BusConfig, RunConfig
-from fasmc_hil.controllers import make_pendulum_controller
+from fasmc_hil.controllers import PendulumController, make_pendulum_controller
 from fasmc_hil.protocol.states import NodeState
 from fasmc_hil.realtime import realtime_thread
 from fasmc_hil.recorder import RunCallbacks, RunRecorder
@@ -48,8 +48,14 @@ def execute_run(
     run_dir: Path,
     stop: threading.Event | None = None,
     callbacks: RunCallbacks | None = None,
+    *,
+    controller: PendulumController | None = None,
 ) -> dict[str, Any]:
-    """Run one HIL experiment into ``run_dir``; returns the final metrics (``"outcome"`` in OUTCOMES)."""
+    """Run one HIL experiment into ``run_dir``; returns the final metrics (``"outcome"`` in OUTCOMES).
+
+    ``controller`` replaces the configured one (same interface), e.g. a deliberately wrong controller to show
+    that the safety layer holds anyway.
+    """
     stop = stop if stop is not None else threading.Event()
     recorder = RunRecorder(Path(run_dir), config, TRACE_COLUMNS, callbacks)
     recorder.event("run", f"run of {config.controller.name} from x0 = {config.x0} starting", state="starting")
@@ -59,9 +65,10 @@ def execute_run(
     error: str | None = None
     try:
         with _open_bus(config.bus) as bus, _plant_emulator(config, recorder, emulator):
-            controller = make_pendulum_controller(
-                config.controller.name, config.controller.preset, config.controller.overrides, config.emulator.plant
-            )
+            if controller is None:
+                controller = make_pendulum_controller(
+                    config.controller.name, config.controller.preset, config.controller.overrides, config.emulator.plant
+                )
             loop = RunLoop(bus, config, controller, recorder, stop)
             recorder.metrics_provider = lambda: run_metrics(config, recorder, loop, "running", "", emulator)
             result = loop.run()

@@ -123,7 +123,6 @@ class RunLoop:
         self._feedback_id = self.codec.frame_id(EncoderFeedback)
         self._drive_status_id = self.codec.frame_id(DriveStatus)
         self._quick_stop_id = self.codec.frame_id(QuickStop)
-        self._channel = config.bus.channel
         self._command_counter = 0
         self._status_counter = 0
         self._reported_transitions = 0
@@ -413,7 +412,6 @@ class RunLoop:
 
     def _send(self, msg: can.Message) -> None:
         msg.timestamp = time.time()
-        msg.channel = self._channel
         msg.is_rx = False
         try:
             self.bus.send(msg)

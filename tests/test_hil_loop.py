@@ -1,0 +1,278 @@
+"""Whole HIL runs: the real controller, run loop and safety layer against the real plant emulator over
+python-can's ``virtual`` bus, with encoder quantisation (4096 counts/rev), at 1 kHz. Runs are 1-3 s long.
+
+Nothing here asserts on timing figures (the machine is shared); the assertions are about the physics, the
+safety layer's decisions and what the run directory holds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from fasmc_hil.config import RunConfig
+from fasmc_hil.controllers import ControllerInternals, make_pendulum_controller
+from fasmc_hil.protocol.codec import Codec, load_database
+from fasmc_hil.protocol.frames import EncoderFeedback, ForceCommand
+from fasmc_hil.protocol.states import NodeState
+from fasmc_hil.recorder import RunRecorder
+from fasmc_hil.run import RunCallbacks, execute_run
+from fasmc_hil.runloop import TRACE_COLUMNS, RunLoop
+from plant_emulator.emulator import EmulatorSettings, PlantEmulator
+
+DELTA = 0.51
+PERIOD_S = 1e-3
+ONE_COUNT_RAD = 2 * math.pi / 4096
+
+
+def config(**values: Any) -> RunConfig:
+    """A run on a virtual channel of its own (no cross-talk between tests)."""
+    values.setdefault("duration_s", 2.0)
+    values["bus"] = {"channel": f"test-{uuid.uuid4().hex[:12]}", **values.get("bus", {})}
+    return RunConfig.model_validate(values)
+
+
+def read_trace(run_dir: Path) -> np.ndarray:
+    trace = np.genfromtxt(run_dir / "trace.csv", delimiter=",", names=True)
+    assert trace.dtype.names == TRACE_COLUMNS
+    return trace
+
+
+def run(tmp_path: Path, **values: Any) -> tuple[dict[str, Any], np.ndarray]:
+    metrics = execute_run(config(**values), tmp_path / "run")
+    return metrics, read_trace(tmp_path / "run")
+
+
+def first_fault_row(trace: np.ndarray) -> int:
+    rows = np.flatnonzero(trace["safety_state"] >= NodeState.FAULT_REACTION)
+    assert rows.size, "the safety layer never tripped"
+    return int(rows[0])
+
+
+def assert_force_zero_from(trace: np.ndarray, row: int) -> None:
+    assert np.all(trace["force_applied_n"][row:] == 0.0), "force must be zero from the trip on"
+
+
+@pytest.mark.parametrize("x0", [(0.3, 0.5), (0.5, 0.8)])
+def test_u7_with_the_default_100_n_limit_converges_inside_the_constraint(tmp_path: Path, x0: tuple[float, float]) -> None:
+    metrics, trace = run(tmp_path, x0=x0, duration_s=2.5)
+    assert metrics["outcome"] == "completed", metrics["reason"]
+    paper = metrics["paper"]
+    assert paper["max_abs_x1_rad"] < DELTA and not paper["reached_delta"]
+    assert np.max(np.abs(trace["x1_rad"])) < DELTA
+    assert paper["s_coarse_settled_t_s"] is not None and paper["s_coarse_settled_t_s"] < 1.5
+    assert abs(trace["x1_rad"][-1]) < 0.02, "near the upright at the end"
+    assert np.max(np.abs(trace["force_applied_n"])) <= 100.0
+    assert metrics["safety"]["trips"] == {}
+    assert metrics["safety"]["state"] == "DISABLED", "the run ends with a controlled stop"
+    assert trace["force_applied_n"][-1] == 0.0
+
+
+def test_a_30_n_limit_cannot_hold_the_pole_and_the_boundary_trips(tmp_path: Path) -> None:
+    metrics, trace = run(tmp_path, x0=(0.5, 0.8), safety={"force_limit_n": 30.0})
+    assert metrics["outcome"] == "faulted"
+    assert metrics["safety"]["fault"] == "CONSTRAINT"
+    assert [f["fault"] for f in metrics["safety"]["faults"]] == ["CONSTRAINT"]
+    row = first_fault_row(trace)
+    assert abs(trace["x1_rad"][row]) >= DELTA
+    assert np.all(np.abs(trace["x1_rad"][:row]) < DELTA)
+    assert np.max(np.abs(trace["force_applied_n"][:row])) <= 30.0
+    assert_force_zero_from(trace, row)
+
+
+def test_u8_without_barrier_is_caught_by_the_boundary(tmp_path: Path) -> None:
+    metrics, trace = run(tmp_path, controller={"name": "u8"}, x0=(0.5, 0.8), duration_s=1.5)
+    assert metrics["outcome"] == "faulted" and metrics["safety"]["fault"] == "CONSTRAINT"
+    row = first_fault_row(trace)
+    assert_force_zero_from(trace, row)
+
+
+class SignFlipped:
+    """A deliberately wrong controller: u7 with its force negated (it pushes the pole over)."""
+
+    def __init__(self) -> None:
+        self.inner = make_pendulum_controller("u7")
+        self.name = "u7-sign-flipped"
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, x1_rad: float, x2_rad_s: float, dt_s: float) -> float:
+        return -self.inner.step(x1_rad, x2_rad_s, dt_s)
+
+    @property
+    def internals(self) -> ControllerInternals:
+        return self.inner.internals
+
+
+def test_a_wrong_controller_is_caught_within_one_period_past_delta_and_the_force_goes_to_zero(tmp_path: Path) -> None:
+    cfg = config(x0=(0.3, 0.5), duration_s=2.0)
+    metrics = execute_run(cfg, tmp_path / "run", controller=SignFlipped())  # type: ignore[arg-type]
+    trace = read_trace(tmp_path / "run")
+    assert metrics["outcome"] == "faulted" and metrics["safety"]["fault"] == "CONSTRAINT"
+    row = first_fault_row(trace)
+    x1 = np.abs(trace["x1_rad"])
+    assert np.all(x1[:row] < DELTA), "no sample beyond δ before the trip"
+    one_period_motion = np.max(np.abs(trace["x2_est_rad_s"][: row + 1])) * PERIOD_S
+    assert x1[row] - DELTA <= one_period_motion + ONE_COUNT_RAD
+    assert_force_zero_from(trace, row)
+    tail = trace["t_s"][-1] - trace["t_s"][row]
+    assert tail >= cfg.loop.fault_tail_s - 2 * PERIOD_S, "the run keeps recording for the fault tail"
+
+
+def test_the_run_directory_holds_everything(tmp_path: Path) -> None:
+    states: list[str] = []
+    telemetry: list[dict[str, Any]] = []
+    snapshots: list[dict[str, Any]] = []
+    callbacks = RunCallbacks(
+        on_state=lambda state, reason: states.append(state),
+        on_telemetry=telemetry.append,
+        on_metrics=snapshots.append,
+    )
+    cfg = config(x0=(0.3, 0.5), duration_s=1.5)
+    final = execute_run(cfg, tmp_path / "run", callbacks=callbacks)
+    run_dir = tmp_path / "run"
+    assert RunConfig.model_validate_json((run_dir / "config.json").read_text()) == cfg
+    assert json.loads((run_dir / "metrics.json").read_text()) == json.loads(json.dumps(final))
+    assert final["outcome"] == "completed"
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert [e["state"] for e in events if e["kind"] == "state"] == ["READY", "ENABLED", "DISABLED"]
+    assert states == ["starting", "READY", "ENABLED", "running", "stopping", "DISABLED", "completed"]
+    assert len(telemetry) == pytest.approx(1.5 * 50, rel=0.1)
+    assert set(telemetry[0]) == {"t", "x1", "x2", "cart_x", "force_n", "s", "safety_state"}
+    assert snapshots and snapshots[-1]["outcome"] == "running"
+
+    trace = read_trace(run_dir)
+    assert trace.shape[0] == final["trace"]["rows"] > 1400
+    database = load_database()
+    codec = Codec(cfg.bus.node_id)
+    with open(run_dir / "can.log") as log:
+        entries = list(cantools.logreader.Parser(log))
+    decoded_names = {database.decode_message(e.frame_id, e.data) and database.get_message_by_frame_id(e.frame_id).name
+                     for e in entries}
+    assert {"EncoderFeedback", "ForceCommand", "DriveStatus", "ControllerStatus"} <= decoded_names
+    assert len(entries) == final["frames"]["sent"] + final["frames"]["received"]
+    commands = [e for e in entries if e.frame_id == codec.frame_id(ForceCommand)]
+    assert len(commands) >= trace.shape[0]
+    blf = list(can.BLFReader(run_dir / "can.blf"))
+    assert len(blf) == len(entries)
+    plots = sorted(p.name for p in (run_dir / "plots").glob("*.png"))
+    assert plots == ["cart.png", "force.png", "pendulum.png", "phase.png", "timing.png"]
+    assert all((run_dir / "plots" / name).stat().st_size > 5_000 for name in plots)
+
+
+def test_a_stop_mid_run_ramps_the_force_down_and_leaves_the_data(tmp_path: Path) -> None:
+    stop = threading.Event()
+    states: list[str] = []
+
+    def on_state(state: str, reason: str) -> None:
+        states.append(state)
+        if state == "running":
+            threading.Timer(0.8, stop.set).start()
+
+    cfg = config(x0=(0.3, 0.5), duration_s=30.0, safety={"quick_stop_ramp_n_per_s": 1_000.0})
+    metrics = execute_run(cfg, tmp_path / "run", stop, RunCallbacks(on_state=on_state))
+    assert metrics["outcome"] == "stopped"
+    trace = read_trace(tmp_path / "run")
+    assert 0.5 < trace["t_s"][-1] < 5.0
+    assert trace["force_applied_n"][-1] == 0.0
+    force_steps = np.abs(np.diff(trace["force_applied_n"][-20:]))
+    assert np.all(force_steps <= 1_000.0 * PERIOD_S + 1e-9), "the last force steps follow the quick-stop ramp"
+    assert states[-3:] == ["stopping", "DISABLED", "stopped"]
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["outcome"] == "stopped"
+
+
+def test_malformed_frames_on_the_bus_are_counted_and_dropped(tmp_path: Path) -> None:
+    cfg = config(x0=(0.3, 0.5), duration_s=1.5)
+    codec = Codec(cfg.bus.node_id)
+    good = codec.encode(EncoderFeedback(0, 0, 0))
+    bad_crc = can.Message(arbitration_id=good.arbitration_id, data=bytes([good.data[0] ^ 0xFF]) + bytes(good.data[1:]),
+                          is_extended_id=False)
+    short = can.Message(arbitration_id=good.arbitration_id, data=bytes(good.data[:5]), is_extended_id=False)
+    stop_injecting = threading.Event()
+
+    def inject() -> None:
+        with can.Bus(interface="virtual", channel=cfg.bus.channel) as bus:
+            while not stop_injecting.wait(0.05):
+                bus.send(bad_crc)
+                bus.send(short)
+
+    injector = threading.Thread(target=inject)
+    injector.start()
+    try:
+        metrics = execute_run(cfg, tmp_path / "run")
+    finally:
+        stop_injecting.set()
+        injector.join()
+    assert metrics["outcome"] == "completed", metrics["reason"]
+    rejected = metrics["frames"]["rejected_by_reason"]
+    assert rejected["crc"] >= 10 and rejected["length"] >= 10
+    assert metrics["frames"]["rejected"] == sum(v for k, v in rejected.items() if k != "unknown_id")
+    assert metrics["paper"]["max_abs_x1_rad"] < DELTA
+
+
+def _loop_against_emulator(
+    tmp_path: Path, cfg: RunConfig, stop_emulator_after_s: float | None = None
+) -> tuple[dict[str, Any], RunLoop, PlantEmulator]:
+    """The run loop with the real emulator in a thread, wired by hand so the test controls the emulator."""
+    emulator_stop, loop_stop = threading.Event(), threading.Event()
+    recorder = RunRecorder(tmp_path / "run", cfg, TRACE_COLUMNS)
+    with can.Bus(interface="virtual", channel=cfg.bus.channel) as loop_bus, \
+            can.Bus(interface="virtual", channel=cfg.bus.channel) as emulator_bus:
+        emulator = PlantEmulator(emulator_bus, EmulatorSettings.from_run_config(cfg))
+        thread = threading.Thread(target=emulator.run, args=(emulator_stop,))
+        thread.start()
+        if stop_emulator_after_s is not None:
+            threading.Timer(stop_emulator_after_s, emulator_stop.set).start()
+        recorder.start()
+        loop = RunLoop(loop_bus, cfg, make_pendulum_controller("u7"), recorder, loop_stop)
+        try:
+            result = loop.run()
+        finally:
+            emulator_stop.set()
+            thread.join()
+            recorder.close(plots=False)
+    return {"outcome": result.outcome, "reason": result.reason}, loop, emulator
+
+
+def test_feedback_lost_mid_run_trips_the_stale_feedback_watchdog(tmp_path: Path) -> None:
+    cfg = config(x0=(0.3, 0.5), duration_s=5.0)
+    result, loop, _ = _loop_against_emulator(tmp_path, cfg, stop_emulator_after_s=1.0)
+    assert result["outcome"] == "faulted"
+    assert loop.safety.fault.name == "STALE_FEEDBACK"
+    trace = read_trace(tmp_path / "run")
+    row = first_fault_row(trace)
+    assert np.all(trace["feedback_fresh"][row - cfg.safety.stale_feedback_periods + 1 : row + 1] == 0.0)
+    assert_force_zero_from(trace, row)
+
+
+def test_an_unarmed_attach_only_ever_sends_disabled_zero_force_frames(tmp_path: Path) -> None:
+    # Attach mode (no emulator of our own) is for real buses; the loop itself takes any bus, so a virtual one with
+    # an emulator started by the test plays "the drive already on the bus".
+    cfg = config(x0=(0.3, 0.5), duration_s=0.5, emulator={"enabled": False},
+                 bus={"interface": "socketcan", "channel": "vcan0"})
+    cfg = cfg.model_copy(update={"bus": cfg.bus.model_copy(update={"channel": f"test-{uuid.uuid4().hex[:12]}"})})
+    result, loop, emulator = _loop_against_emulator(tmp_path, cfg)
+    assert result["outcome"] == "completed"
+    assert loop.safety.state is NodeState.READY
+    codec = Codec(cfg.bus.node_id)
+    with open(tmp_path / "run" / "can.log") as log:
+        entries = list(cantools.logreader.Parser(log))
+    commands = [codec.decode(can.Message(arbitration_id=e.frame_id, data=e.data, is_extended_id=False))
+                for e in entries if e.frame_id == codec.frame_id(ForceCommand)]
+    assert len(commands) > 300
+    assert all(not c.enable and c.force_n == 0.0 and not c.fault_reset for c in commands)
+    first_sent = next(i for i, e in enumerate(entries) if e.frame_id == codec.frame_id(ForceCommand))
+    feedback_before = sum(e.frame_id == codec.frame_id(EncoderFeedback) for e in entries[:first_sent])
+    assert feedback_before >= cfg.loop.live_feedback_frames, "nothing sent before the feedback was live"
+    assert emulator.drive.state is not NodeState.ENABLED
+    assert np.allclose(emulator.plant_state[:2], cfg.x0), "the plant stayed held: the drive was never enabled"
