@@ -1,9 +1,9 @@
 """Speed of the offline simulator: u7 + RK4 cart-pole at dt = 1e-4 s, jitted kernels vs a plain numpy loop.
 
-Prints plant steps per second (one step = one RK4 step of one trajectory with the controller sampled at dt) for
-  * the single-trajectory path (``simulate_pendulum``, full trace) on the paper's 15 s run (target: ≤ 2 s wall),
+Prints plant steps per second (one step: one RK4 step of one trajectory, the controller sampled at dt) for
+  * the single-trajectory path (``simulate_pendulum``, full trace) on the paper's 15 s run (≤ 2 s wall),
   * the batch path (``simulate_pendulum_batch``, summaries only) for N = 1, 100, 1000, 10000,
-  * the same u7 + RK4 loop written straightforwardly in numpy (vectorised over the N rows), which lives only here.
+  * the same u7 + RK4 loop written plainly in numpy (vectorised over the N rows), which lives only here.
 Compilation is excluded: every jitted path is warmed up first. Run: .venv/bin/python bench/bench_simulation.py
 """
 
@@ -13,21 +13,22 @@ import math
 import os
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fasmc_hil.controllers import make_pendulum_controller  # noqa: E402
-from fasmc_hil.simulation import SimulationSettings, simulate_pendulum, simulate_pendulum_batch  # noqa: E402
+from fasmc_hil.controllers import make_pendulum_controller
+from fasmc_hil.simulation import SimulationSettings, simulate_pendulum, simulate_pendulum_batch
 
 DT_S = 1e-4
 
 
 def numpy_u7(x0s: np.ndarray, n_steps: int) -> np.ndarray:
-    """Baseline: spec §4.4 for u7 (§3.3 set) with an RK4 cart-pole, in plain numpy over N rows. Returns (N, 4)."""
-    mc, m, l, g = 1.0, 0.1, 0.5, 9.8  # noqa: E741
+    """Baseline: spec §4.4 for u7 (§3.3 set) with an RK4 cart-pole in plain numpy over N rows -> (N, 4)."""
+    mc, m, l, g = 1.0, 0.1, 0.5, 9.8
     beta1, gain, q1, q2, delta, eps_n, q = 1.3, 9.1, 6.0, 3.0, 0.51, 0.1, 2.5
     c1, w1 = np.linspace(-math.pi / 4, math.pi / 4, 7), math.pi / 12
     c2, w2 = np.linspace(-3.0, 3.0, 7), 1.0
@@ -90,7 +91,9 @@ def best_of(repeats: int, run) -> float:  # type: ignore[no-untyped-def]
 
 def main() -> None:
     controller = make_pendulum_controller("u7")
-    print(f"CPUs: {os.cpu_count()}; dt = {DT_S} s; u7 (§3.3) + RK4 cart-pole; compile time excluded (warmed up)")
+    print(
+        f"CPUs: {os.cpu_count()}; dt = {DT_S} s; u7 (§3.3) + RK4 cart-pole; compile time excluded (warmed up)"
+    )
     simulate_pendulum(controller, (0.5, 0.8), SimulationSettings(duration_s=0.01))
     simulate_pendulum_batch(controller, initial_states(2), SimulationSettings(duration_s=0.01))
 
@@ -106,19 +109,30 @@ def main() -> None:
     base_steps = 1000
     base_wall = best_of(1, lambda: numpy_u7(np.array([[0.5, 0.8, 0.0, 0.0]]), base_steps))
     base_rate = base_steps / base_wall
-    print(f"  numpy : {base_rate:,.0f} steps/s (measured on {base_steps} steps) -> 15 s would take "
-          f"{150_000 / base_rate:.0f} s; jitted is {150_000 / wall / base_rate:.0f}x faster")
+    print(
+        f"  numpy : {base_rate:,.0f} steps/s (measured on {base_steps} steps) -> 15 s would take "
+        f"{150_000 / base_rate:.0f} s; jitted is {150_000 / wall / base_rate:.0f}x faster"
+    )
 
     print("\nbatch (simulate_pendulum_batch, summaries only, threads = CPUs) vs numpy vectorised over N rows")
     print(f"  {'N':>6} {'sim time':>9} {'jitted steps/s':>15} {'numpy steps/s':>14} {'ratio':>6}")
-    for count, duration_s, numpy_steps in ((1, 2.0, 1000), (100, 0.5, 200), (1000, 0.2, 50), (10_000, 0.2, 10)):
+    for count, duration_s, numpy_steps in (
+        (1, 2.0, 1000),
+        (100, 0.5, 200),
+        (1000, 0.2, 50),
+        (10_000, 0.2, 10),
+    ):
         x0s = initial_states(count)
         settings = SimulationSettings(duration_s=duration_s)
-        wall = best_of(2 if count < 10_000 else 1, lambda: simulate_pendulum_batch(controller, x0s, settings))
+        wall = best_of(
+            2 if count < 10_000 else 1, partial(simulate_pendulum_batch, controller, x0s, settings)
+        )
         rate = count * settings.n_steps / wall
-        base_wall = best_of(1, lambda: numpy_u7(x0s, numpy_steps))
+        base_wall = best_of(1, partial(numpy_u7, x0s, numpy_steps))
         base_rate = count * numpy_steps / base_wall
-        print(f"  {count:>6} {duration_s:>7.1f} s {rate:>15,.0f} {base_rate:>14,.0f} {rate / base_rate:>5.0f}x")
+        print(
+            f"  {count:>6} {duration_s:>7.1f} s {rate:>15,.0f} {base_rate:>14,.0f} {rate / base_rate:>5.0f}x"
+        )
     print("(numpy rates measured on fewer steps than the jitted runs: its cost per step is constant)")
 
 

@@ -1,14 +1,15 @@
 """The paper's controllers as numba kernels on packed float arrays, wrapped in small stateful objects.
 
-Pendulum (second-order, spec §4): u3/u7 (power integrator + tan-type BLF), u4/u8 (the same without the barrier,
-literal Eq. 21/24), u5 (plain −β2 sign ξ2) and u6 (−(β2 + ā(x)) sign ξ2). First-order benchmark (spec §2): u1
-(fuzzy adaptive SMC, Eq. 10), u2 (model-based SMC, Eq. 11) and u2yh (u2 with the |·| robustifying term).
+Pendulum (second-order, spec §4): u3/u7 (power integrator + tan-type BLF), u4/u8 (the same without the
+barrier, literal Eq. 21/24), u5 (plain −β2 sign ξ2) and u6 (−(β2 + ā(x)) sign ξ2). First-order benchmark
+(spec §2): u1 (fuzzy adaptive SMC, Eq. 10), u2 (model-based SMC, Eq. 11) and u2yh (u2 with the |·|
+robustifying term).
 
-Design: each control law exists exactly once, as a kernel ``*_law_step(packed, state, ..., dt, internals) -> u``.
+Design: each control law exists once, as a kernel ``*_law_step(packed, state, ..., dt, internals) -> u``.
 ``packed`` holds the parameters (built once from the validated pydantic model, see ``pack_pendulum_law``),
-``state`` the adaptive state (updated in place with forward Euler over dt), ``internals`` receives the signals of
-the step. The objects (:class:`PendulumController`, :class:`FirstOrderController`) own these three arrays and
-call the kernel; the simulator's jitted loops call the very same kernel on copies of the same arrays.
+``state`` the adaptive state (updated in place with forward Euler over dt), ``internals`` receives the
+signals of the step. The objects (:class:`PendulumController`, :class:`FirstOrderController`) own these
+three arrays and call the kernel; the simulator's jitted loops call the very same kernel on copies of them.
 
 Pendulum kernel arrays:
     state      θ_m (49) followed by θ_n (49)
@@ -31,9 +32,9 @@ from fasmc_hil.params import FirstOrderParams, SecondOrderParams, second_order_p
 from fasmc_hil.signals import nonzero_indicator, sign, signed_power, switching
 from plant_emulator.dynamics import P_CART_MASS, P_GRAVITY, P_HALF_LENGTH, P_POLE_MASS, CartPoleParams
 
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Pendulum laws: packed layout
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 
 LAW_BARRIER = 0  # u3, u7
 LAW_NO_BARRIER = 1  # u4, u8
@@ -49,7 +50,14 @@ PENDULUM_LAWS: dict[str, int] = {
     "u8": LAW_NO_BARRIER,
 }
 #: The parameter set the paper uses for each controller (spec §4.3).
-PAPER_PRESETS: dict[str, str] = {"u3": "s3.2", "u4": "s3.2", "u5": "s3.2", "u6": "s3.2", "u7": "s3.3", "u8": "s3.3"}
+PAPER_PRESETS: dict[str, str] = {
+    "u3": "s3.2",
+    "u4": "s3.2",
+    "u5": "s3.2",
+    "u6": "s3.2",
+    "u7": "s3.3",
+    "u8": "s3.3",
+}
 
 (
     K_LAW,
@@ -115,9 +123,9 @@ def barrier_gain(s: float, delta: float, q: float) -> tuple[float, bool]:
 
 @njit(cache=True)
 def model_bound(x1: float, x2: float, delta: float, plant: np.ndarray) -> float:
-    """ā(x) of u6 (spec §4.2, reconstruction): bound of |m(x)| over the smallest gain n_low = n(δ) (frictionless)."""
+    """ā(x) of u6 (spec §4.2, reconstructed): bound of |m(x)| over the smallest gain n_low = n(δ)."""
     m = plant[P_POLE_MASS]
-    l = plant[P_HALF_LENGTH]  # noqa: E741 - the spec's symbol
+    l = plant[P_HALF_LENGTH]
     total_mass = plant[P_CART_MASS] + m
     drift_bound = (plant[P_GRAVITY] * abs(math.sin(x1)) + m * l * x2 * x2 / total_mass) / (
         l * (4.0 / 3.0 - m / total_mass)
@@ -130,7 +138,7 @@ def model_bound(x1: float, x2: float, delta: float, plant: np.ndarray) -> float:
 def pendulum_law_step(
     p: np.ndarray, state: np.ndarray, x1: float, x2: float, dt: float, internals: np.ndarray
 ) -> float:
-    """One sample of u3..u8 (spec §4.4): force (N) from (x1, x2); adapts θ_m, θ_n in place with Euler over dt."""
+    """One sample of u3..u8 (spec §4.4): force (N) from (x1, x2); adapts θ_m, θ_n in place (Euler over dt)."""
     law = int(p[K_LAW])
     s = x1
     xi2 = signed_power(x2, p[K_RATE_EXP]) + p[K_XI2_GAIN] * signed_power(s, p[K_ANGLE_EXP])
@@ -203,7 +211,9 @@ class PendulumController:
 
     def __init__(self, name: str, params: SecondOrderParams, plant: CartPoleParams | None = None) -> None:
         if name not in PENDULUM_LAWS:
-            raise ValueError(f"name: unknown pendulum controller {name!r}, expected one of {sorted(PENDULUM_LAWS)}")
+            raise ValueError(
+                f"name: unknown pendulum controller {name!r}, expected one of {sorted(PENDULUM_LAWS)}"
+            )
         self.name = name
         self.params = params
         self.plant = plant if plant is not None else CartPoleParams()
@@ -234,7 +244,9 @@ class PendulumController:
 
     def step(self, x1_rad: float, x2_rad_s: float, dt_s: float) -> float:
         """Force (N) for the measured angle and rate; adapts the state with forward Euler over dt_s."""
-        return pendulum_law_step(self.packed, self.state, float(x1_rad), float(x2_rad_s), float(dt_s), self._internals)
+        return pendulum_law_step(
+            self.packed, self.state, float(x1_rad), float(x2_rad_s), float(dt_s), self._internals
+        )
 
     @property
     def theta_m(self) -> np.ndarray:
@@ -262,16 +274,18 @@ def make_pendulum_controller(
     overrides: Mapping[str, object] | None = None,
     plant: CartPoleParams | None = None,
 ) -> PendulumController:
-    """u3..u8 with a preset ("s3.2"/"s3.3"; None: the paper's for this controller) and overrides by field name."""
+    """u3..u8 with a preset ("s3.2"/"s3.3"; None: the paper's for this law) and overrides by field name."""
     if name not in PENDULUM_LAWS:
-        raise ValueError(f"name: unknown pendulum controller {name!r}, expected one of {sorted(PENDULUM_LAWS)}")
+        raise ValueError(
+            f"name: unknown pendulum controller {name!r}, expected one of {sorted(PENDULUM_LAWS)}"
+        )
     params = second_order_preset(preset or PAPER_PRESETS[name], dict(overrides or {}))
     return PendulumController(name, params, plant)
 
 
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # First-order benchmark laws (spec §2.3, §2.4)
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 
 LAW_U1 = 0
 LAW_U2 = 1
@@ -288,7 +302,14 @@ FIRST_ORDER_INTERNALS_SIZE = 4
 def pack_first_order_law(law: int, params: FirstOrderParams) -> np.ndarray:
     """The float64 parameter vector of ``first_order_law_step`` (layout: the F_* indices)."""
     head = np.array(
-        [law, params.b_nominal, params.eta_delta, params.kappa1, params.kappa2, fos.B_READING_CODES[params.b_reading]],
+        [
+            law,
+            params.b_nominal,
+            params.eta_delta,
+            params.kappa1,
+            params.kappa2,
+            fos.B_READING_CODES[params.b_reading],
+        ],
         dtype=np.float64,
     )
     return np.concatenate([head, FIRST_ORDER_BASIS.packed])
@@ -346,7 +367,9 @@ class FirstOrderController:
 
     def __init__(self, name: str, params: FirstOrderParams | None = None) -> None:
         if name not in FIRST_ORDER_LAWS:
-            raise ValueError(f"name: unknown first-order controller {name!r}, expected one of {sorted(FIRST_ORDER_LAWS)}")
+            raise ValueError(
+                f"name: unknown first-order controller {name!r}, expected one of {sorted(FIRST_ORDER_LAWS)}"
+            )
         self.name = name
         self.params = params if params is not None else FirstOrderParams()
         self.law = FIRST_ORDER_LAWS[name]
@@ -368,7 +391,9 @@ class FirstOrderController:
 
     def step(self, t_s: float, x: float, dt_s: float) -> float:
         """Control u at time t_s for the state x; adapts with forward Euler over dt_s."""
-        return first_order_law_step(self.packed, self.state, float(t_s), float(x), float(dt_s), self._internals)
+        return first_order_law_step(
+            self.packed, self.state, float(t_s), float(x), float(dt_s), self._internals
+        )
 
     @property
     def theta(self) -> np.ndarray:

@@ -7,8 +7,8 @@ defuzzification give the normalised basis ξ_j = μ_j / Σμ (one input) and, fo
 
 which is the outer product of the two normalised 1-input bases (the double sum of Eq. 27 factorises).
 
-Numerical stability: the largest exponent (that of the nearest centre, since all sets of one input share a width)
-is subtracted before ``exp``. The difference of two exponents is evaluated as
+Numerical stability: the largest exponent (that of the nearest centre, since all sets of one input share a
+width) is subtracted before ``exp``. The difference of two exponents is evaluated as
 −(c_k − c_j)((x − c_j) + (x − c_k))/w², which stays finite or goes to −∞ (never NaN) for any finite x, so
 Σψ = 1, ψ ≥ 0 and no NaN even at x = ±1e300.
 
@@ -74,7 +74,7 @@ def basis_2d(x1: float, x2: float, packed: np.ndarray, out: np.ndarray) -> None:
 
 @dataclass(frozen=True)
 class GaussianPartition:
-    """The fuzzy sets of one input: strictly increasing centres and one common width (same unit as the input)."""
+    """The fuzzy sets of one input: strictly increasing centres, one common width (unit of the input)."""
 
     centres: tuple[float, ...]
     width: float

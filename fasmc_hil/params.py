@@ -1,8 +1,8 @@
 """Validated controller parameters and the paper's presets (spec §2.3, §4.1, §4.3).
 
-Second-order (pendulum) laws u3..u8 take :class:`SecondOrderParams`; the first-order benchmark laws u1, u2 take
-:class:`FirstOrderParams`. Field names are the paper's symbols (override them by these names). Every bad value is
-rejected with a ``pydantic.ValidationError`` (a ``ValueError``) whose message names the parameter.
+Second-order (pendulum) laws u3..u8 take :class:`SecondOrderParams`; the first-order benchmark laws u1, u2
+take :class:`FirstOrderParams`. Field names are the paper's symbols (override them by these names). Every bad
+value is rejected with a ``pydantic.ValidationError`` (a ``ValueError``) whose message names the parameter.
 
 Derived quantities the control laws use (exponents, β1^{a/r2}, β2 + γ, q, ...) are defined once, here, as
 properties; the numba kernels read them from the packed vector built from these properties.
@@ -40,7 +40,9 @@ class SecondOrderParams(BaseModel):
     boundary_layer: float | None = Field(
         None, gt=0.0, le=1e6, description="None: sign(ξ2) (paper); else sat(ξ2 / boundary_layer)"
     )
-    theta_n_driver: ThetaNDriver = Field("v", description="signal driving θ̇_n: 'v' (paper Eq. 16/26) or 'u' (A3)")
+    theta_n_driver: ThetaNDriver = Field(
+        "v", description="signal driving θ̇_n: 'v' (paper Eq. 16/26) or 'u' (A3)"
+    )
 
     @model_validator(mode="after")
     def _check_weights(self) -> SecondOrderParams:
@@ -114,7 +116,7 @@ _SECOND_ORDER_PRESETS: dict[str, SecondOrderParams] = {
 
 
 def second_order_preset(name: str, overrides: dict[str, object] | None = None) -> SecondOrderParams:
-    """The §3.2 ("s3.2") or §3.3 ("s3.3") parameter set of spec §4.3, with overrides by field name, validated."""
+    """The §3.2 ("s3.2") or §3.3 ("s3.3") set of spec §4.3 with overrides by field name, validated."""
     if name not in _SECOND_ORDER_PRESETS:
         raise ValueError(f"preset: unknown preset {name!r}, expected one of {sorted(_SECOND_ORDER_PRESETS)}")
     values = _SECOND_ORDER_PRESETS[name].model_dump()

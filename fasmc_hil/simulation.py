@@ -10,10 +10,10 @@ Pendulum (cart-pole plant of ``plant_emulator.dynamics``, controller u3..u8 of `
     ctrl = make_pendulum_controller("u7")                      # preset s3.3; overrides={"beta2": 10.0} ...
     traj = simulate_pendulum(ctrl, x0=(0.5, 0.8))              # 15 s, dt = 1e-4, Tc = dt, paper conditions
     traj.t, traj.x1, traj.x2, traj.x_cart, traj.v_cart         # (n,) state at t_k = k·dt, k = 0..n-1
-    traj.u, traj.u_command                                     # (n,) force applied over [t_k, t_k + dt), commanded
-    traj.s, traj.xi2, traj.phi, traj.n_hat, traj.m_hat         # (n,) controller internals in effect at t_k (ZOH)
+    traj.u, traj.u_command                                     # (n,) force applied over [t_k, t_k+dt), asked
+    traj.s, traj.xi2, traj.phi, traj.n_hat, traj.m_hat         # (n,) controller internals in effect at t_k
     traj.final_state                                           # (4,) state at t_n = duration
-    traj.violated, traj.summary                                # |x1| ≥ δ anywhere?  PendulumSummary of scalars
+    traj.violated, traj.summary                                # |x1| ≥ δ anywhere? PendulumSummary
     traj.theta_m, traj.theta_n                                 # (49,) adaptive state at the end
 
     hil = SimulationSettings(control_period_s=1e-3, force_limit_n=100.0, measurement_delay=True,
@@ -21,7 +21,7 @@ Pendulum (cart-pole plant of ``plant_emulator.dynamics``, controller u3..u8 of `
     simulate_pendulum(ctrl, (0.5, 0.8), hil)
     SimulationSettings(noise_std=..., seed=1)                  # white d on ẋ2 (A14), std in rad/s²
 
-    batch = simulate_pendulum_batch(ctrl, x0s)                 # x0s (N, 2) or (N, 4); or a list of N controllers;
+    batch = simulate_pendulum_batch(ctrl, x0s)                 # x0s (N, 2) or (N, 4); 1 or N controllers;
                                                                # rows run on one thread per CPU (threads=...)
     batch.max_abs_x1, batch.violated, batch.final_state ...    # (N,) / (N, 4) summary arrays (PendulumBatch)
 
@@ -36,8 +36,8 @@ First-order benchmark (spec §2)::
 Semantics
 ---------
 * The plant integrates with RK4 at ``dt_s``; the controller is sampled every ``control_period_s`` (an integer
-  multiple of dt; None = dt) and its force is held (ZOH) in between; the adaptive laws step with Euler over the
-  control period.
+  multiple of dt; None = dt) and its force is held (ZOH) in between; the adaptive laws step with Euler over
+  the control period.
 * HIL options (all off by default = paper): ``force_limit_n`` clips the force that reaches the plant;
   ``measurement_delay`` feeds the controller the measurement of the previous control sample; with
   ``encoder_counts_per_rev`` the controller sees the angle rounded to the nearest count and a rate from the
@@ -63,6 +63,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from fasmc_hil import first_order_system as fos
 from fasmc_hil.controllers import (
+    F_B_NOMINAL,
+    F_B_READING,
     FIRST_ORDER_INTERNALS_SIZE,
     I_M_HAT,
     I_N_HAT,
@@ -76,8 +78,6 @@ from fasmc_hil.controllers import (
     K_DELTA,
     N_RULES,
     PENDULUM_INTERNALS_SIZE,
-    F_B_NOMINAL,
-    F_B_READING,
     FirstOrderController,
     PendulumController,
     first_order_law_step,
@@ -85,9 +85,9 @@ from fasmc_hil.controllers import (
 )
 from plant_emulator.dynamics import CartPoleParams, rk4_components
 
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Settings
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 
 
 class SimulationSettings(BaseModel):
@@ -98,9 +98,15 @@ class SimulationSettings(BaseModel):
     duration_s: float = Field(15.0, gt=0.0, le=3600.0)
     dt_s: float = Field(1e-4, gt=0.0, le=0.01, description="RK4 step of the plant")
     control_period_s: float | None = Field(None, gt=0.0, le=1.0, description="Tc = k·dt; None: Tc = dt")
-    force_limit_n: float | None = Field(None, gt=0.0, description="|force reaching the plant| ≤ limit; None: none")
-    measurement_delay: bool = Field(False, description="controller sees the previous control sample's measurement")
-    encoder_counts_per_rev: int | None = Field(None, ge=4, le=1 << 30, description="angle quantisation; None: exact")
+    force_limit_n: float | None = Field(
+        None, gt=0.0, description="|force reaching the plant| ≤ limit; None: none"
+    )
+    measurement_delay: bool = Field(
+        False, description="controller sees the previous control sample's measurement"
+    )
+    encoder_counts_per_rev: int | None = Field(
+        None, ge=4, le=1 << 30, description="angle quantisation; None: exact"
+    )
     rate_filter_time_constant_s: float | None = Field(
         None, gt=0.0, le=10.0, description="low-pass of the differenced rate (needs encoder_counts_per_rev)"
     )
@@ -110,12 +116,16 @@ class SimulationSettings(BaseModel):
     @model_validator(mode="after")
     def _check(self) -> SimulationSettings:
         ratio = self.control_steps
-        if self.control_period_s is not None and not math.isclose(ratio * self.dt_s, self.control_period_s, rel_tol=1e-9):
+        if self.control_period_s is not None and not math.isclose(
+            ratio * self.dt_s, self.control_period_s, rel_tol=1e-9
+        ):
             raise ValueError(
-                f"control_period_s = {self.control_period_s} must be an integer multiple of dt_s = {self.dt_s}"
+                f"control_period_s = {self.control_period_s} must be a whole multiple of dt_s = {self.dt_s}"
             )
         if self.rate_filter_time_constant_s is not None and self.encoder_counts_per_rev is None:
-            raise ValueError("rate_filter_time_constant_s needs encoder_counts_per_rev (it filters the differenced angle)")
+            raise ValueError(
+                "rate_filter_time_constant_s needs encoder_counts_per_rev (it filters the differenced angle)"
+            )
         if self.n_steps < 1:
             raise ValueError(f"duration_s = {self.duration_s} is shorter than one step dt_s = {self.dt_s}")
         return self
@@ -144,9 +154,9 @@ class FirstOrderSettings(BaseModel):
         return max(1, round(self.duration_s / self.dt_s))
 
 
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Packed options, trace and summary layouts of the jitted loop
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 
 O_DT, O_N_STEPS, O_CONTROL_STEPS, O_FORCE_LIMIT, O_DELAY, O_COUNTS, O_RATE_TAU, O_NOISE, O_SEED = range(9)
 N_OPTIONS = 9
@@ -199,7 +209,9 @@ def _pack_options(settings: SimulationSettings) -> np.ndarray:
     o[O_FORCE_LIMIT] = math.inf if settings.force_limit_n is None else settings.force_limit_n
     o[O_DELAY] = 1.0 if settings.measurement_delay else 0.0
     o[O_COUNTS] = 0.0 if settings.encoder_counts_per_rev is None else settings.encoder_counts_per_rev
-    o[O_RATE_TAU] = 0.0 if settings.rate_filter_time_constant_s is None else settings.rate_filter_time_constant_s
+    o[O_RATE_TAU] = (
+        0.0 if settings.rate_filter_time_constant_s is None else settings.rate_filter_time_constant_s
+    )
     o[O_NOISE] = settings.noise_std
     o[O_SEED] = settings.seed
     return o
@@ -344,8 +356,9 @@ def _pendulum_rows(
     stop: int,
     summaries: np.ndarray,
 ) -> None:
-    """Batch rows start..stop-1, one after the other, without the GIL: row i is ``_pendulum_loop`` with controller
-    row i adapting state row i in place, noise seed opts[O_SEED] + i. The caller runs chunks on threads."""
+    """Batch rows start..stop-1, one after the other, without the GIL: row i is ``_pendulum_loop`` with
+    controller row i adapting state row i in place, noise seed opts[O_SEED] + i. The caller runs chunks on
+    threads."""
     row_opts = opts.copy()
     no_trace = np.empty((0, N_TRACE))
     for i in range(start, stop):
@@ -353,9 +366,9 @@ def _pendulum_rows(
         _pendulum_loop(p_ctrl[i], ctrl_states[i], p_plant, x0s[i], row_opts, no_trace, summaries[i])
 
 
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Results
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -388,8 +401,9 @@ class PendulumSummary:
 
 @dataclass(frozen=True)
 class PendulumTrajectory:
-    """Full-resolution trace of one pendulum simulation: sample k is the state at t_k = k·dt and the force applied
-    over [t_k, t_k + dt) with the controller internals in effect then; ``final_state`` is the state at t_n."""
+    """Full-resolution trace of one pendulum simulation: sample k is the state at t_k = k·dt and the force
+    applied over [t_k, t_k + dt) with the controller internals in effect then; ``final_state`` is the state
+    at t_n."""
 
     controller: str
     settings: SimulationSettings
@@ -419,7 +433,7 @@ class PendulumTrajectory:
 
 @dataclass(frozen=True)
 class PendulumBatch:
-    """Summary arrays of N trajectories, one entry (row) per trajectory; field meanings as in PendulumSummary."""
+    """Summary arrays of N trajectories, one entry (row) per trajectory; meanings as in PendulumSummary."""
 
     x0: np.ndarray  # (N, 4)
     max_abs_x1: np.ndarray
@@ -460,14 +474,16 @@ class FirstOrderTrajectory:
     final_x: float
 
 
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Entry points
-# ---------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 
 
 def _initial_plant_state(x0: Sequence[float], cart0: Sequence[float]) -> np.ndarray:
     if len(x0) != 2 or len(cart0) != 2:
-        raise ValueError(f"x0 must be (x1_rad, x2_rad_s) and cart0 (x_m, v_m_s), got x0={x0!r}, cart0={cart0!r}")
+        raise ValueError(
+            f"x0 must be (x1_rad, x2_rad_s) and cart0 (x_m, v_m_s), got x0={x0!r}, cart0={cart0!r}"
+        )
     state = np.array([x0[0], x0[1], cart0[0], cart0[1]], dtype=np.float64)
     if not np.all(np.isfinite(state)):
         raise ValueError(f"x0: the initial state must be finite, got {state}")
@@ -477,7 +493,9 @@ def _initial_plant_state(x0: Sequence[float], cart0: Sequence[float]) -> np.ndar
 def _check_inside(x1: np.ndarray, delta_rad: float) -> None:
     bad = np.nonzero(~(np.abs(x1) < delta_rad))[0]
     if bad.size:
-        raise ValueError(f"x0: |x1(0)| must be < δ = {delta_rad} (row(s) {bad[:5].tolist()}, x1 = {x1[bad[:5]]})")
+        raise ValueError(
+            f"x0: |x1(0)| must be < δ = {delta_rad} (row(s) {bad[:5].tolist()}, x1 = {x1[bad[:5]]})"
+        )
 
 
 def simulate_pendulum(
@@ -528,8 +546,8 @@ def simulate_pendulum_batch(
     """N trajectories, summaries only, in parallel: contiguous chunks of rows run in the GIL-free jitted
     ``_pendulum_rows`` on ``threads`` threads (None: one per CPU).
 
-    ``x0s`` is (N, 2) (cart at rest at 0) or (N, 4); ``controller`` is one controller for every row or a sequence
-    of N controllers (e.g. a parameter sweep). Row i of the noise uses seed ``settings.seed + i``.
+    ``x0s`` is (N, 2) (cart at rest at 0) or (N, 4); ``controller`` is one controller for every row or a
+    sequence of N controllers (e.g. a parameter sweep). Row i of the noise uses seed ``settings.seed + i``.
     """
     settings = settings or SimulationSettings()
     x0s = np.atleast_2d(np.asarray(x0s, dtype=np.float64))
@@ -547,7 +565,9 @@ def simulate_pendulum_batch(
     if len({c.packed.size for c in controllers}) != 1:
         raise ValueError("controller: all controllers of a batch must have the same packed layout")
     p_ctrl = np.stack([c.packed for c in controllers])
-    p_ctrl.flags.writeable = False  # the same (read-only) array type as controller.packed: no second compilation
+    p_ctrl.flags.writeable = (
+        False  # the same (read-only) array type as controller.packed: no second compilation
+    )
     states = np.stack([c.initial_state() for c in controllers])
     summaries = np.empty((count, N_SUMMARY))
     final_states = states  # adapted in place, row by row
@@ -625,12 +645,14 @@ def _first_order_loop(
 def simulate_first_order(
     controller: FirstOrderController, settings: FirstOrderSettings | None = None
 ) -> FirstOrderTrajectory:
-    """u1 / u2 / u2yh on ẋ = f + b u (b per ``controller.params.b_reading``), from the controller's reset state."""
+    """u1 / u2 / u2yh on ẋ = f + b u (b per ``controller.params.b_reading``) from the reset state."""
     settings = settings or FirstOrderSettings()
     n = settings.n_steps
     trace = np.empty((n, 5))
     theta = np.empty((n, controller.theta.size))
-    final_x = _first_order_loop(controller.packed, controller.initial_state(), settings.x0, settings.dt_s, trace, theta)
+    final_x = _first_order_loop(
+        controller.packed, controller.initial_state(), settings.x0, settings.dt_s, trace, theta
+    )
     return FirstOrderTrajectory(
         controller=controller.name,
         b_reading=controller.params.b_reading,

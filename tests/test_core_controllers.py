@@ -1,4 +1,4 @@
-"""Controllers u1..u8 (fasmc_hil/controllers.py) and their parameters (fasmc_hil/params.py) on the real kernels."""
+"""Controllers u1..u8 (fasmc_hil/controllers.py) and their parameters (fasmc_hil/params.py), real kernels."""
 
 from __future__ import annotations
 
@@ -21,13 +21,14 @@ from plant_emulator.dynamics import CartPoleParams, rk4_components
 PENDULUM_NAMES = ["u3", "u4", "u5", "u6", "u7", "u8"]
 
 
-# --- parameters -------------------------------------------------------------------------------------------------
+# --- parameters ---------------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
     "overrides, field",
     [({"tau": 1.2}, "tau"), ({"tau": 2.5}, "tau"), ({"a": 0.5}, "a"), ({"delta_rad": 0.0}, "delta_rad"),
-     ({"delta_rad": 2.0}, "delta_rad"), ({"r1": -1.0}, "r1"), ({"beta1": 0.0}, "beta1"), ({"eps_n": 0.0}, "eps_n"),
+     ({"delta_rad": 2.0}, "delta_rad"), ({"r1": -1.0}, "r1"), ({"beta1": 0.0}, "beta1"),
+     ({"eps_n": 0.0}, "eps_n"),
      ({"boundary_layer": -0.1}, "boundary_layer"), ({"theta_n_driver": "x"}, "theta_n_driver"),
      ({"q2": -1.0}, "q2"), ({"no_such_gain": 1.0}, "no_such_gain")],
 )  # fmt: skip
@@ -49,14 +50,13 @@ def test_unknown_names_are_rejected() -> None:
 
 def test_presets_match_the_spec_table() -> None:
     s32, s33 = second_order_preset("s3.2"), second_order_preset("s3.3")
-    table = {
-        "s3.2": (s32, dict(a=1, r1=1, r2=0.5, r3=0, tau=0.5, beta1=1.5, beta2=25, gamma=0.1, q1=5, q2=5,
-                           theta_m0=0.8, theta_n0=0.8)),
-        "s3.3": (s33, dict(a=2, r1=2, r2=1, r3=0, tau=1, beta1=1.3, beta2=8.5, gamma=0.6, q1=6, q2=3,
-                           theta_m0=0.6, theta_n0=0.6)),
-    }  # fmt: skip
-    for params, expected in table.values():
-        for name, value in expected.items():
+    names = ("a", "r1", "r2", "r3", "tau", "beta1", "beta2", "gamma", "q1", "q2", "theta_m0", "theta_n0")
+    table = [
+        (s32, (1, 1, 0.5, 0, 0.5, 1.5, 25, 0.1, 5, 5, 0.8, 0.8)),
+        (s33, (2, 2, 1, 0, 1, 1.3, 8.5, 0.6, 6, 3, 0.6, 0.6)),
+    ]
+    for params, expected in table:
+        for name, value in zip(names, expected, strict=True):
             assert getattr(params, name) == pytest.approx(value), name
         assert params.delta_rad == 0.51 and params.eps_n == 0.1
         assert params.rate_exponent == 2 and params.angle_exponent == 1 and params.adaptation_exponent == 2
@@ -75,7 +75,7 @@ def test_paper_presets_per_controller_and_overrides() -> None:
     assert c.has_barrier and not make_pendulum_controller("u8").has_barrier
 
 
-# --- the laws at known points -----------------------------------------------------------------------------------
+# --- the laws at known points -------------------------------------------------------------------------------
 
 
 def test_u7_first_step_from_the_paper_state_uses_the_spec_values() -> None:
@@ -107,7 +107,9 @@ def test_no_barrier_laws_are_the_literal_eq21_eq24() -> None:
         i = c.internals
         assert i.phi == 1.0
         expected_sign = math.copysign(1.0, i.xi2)
-        assert u == pytest.approx(-(i.m_hat + beta1 / 12 * expected_sign) / i.n_hat - gain / i.n_hat * expected_sign)
+        assert u == pytest.approx(
+            -(i.m_hat + beta1 / 12 * expected_sign) / i.n_hat - gain / i.n_hat * expected_sign
+        )
 
 
 def test_u5_u6_and_sign_of_zero() -> None:
@@ -158,7 +160,7 @@ def test_projection_keeps_n_hat_at_or_above_eps_n() -> None:
     assert c.internals.n_hat == pytest.approx(c.params.eps_n, abs=1e-3)
 
 
-# --- object and simulator share the kernel ----------------------------------------------------------------------
+# --- object and simulator share the kernel ------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("name, control_steps", [("u7", 1), ("u3", 10), ("u8", 1), ("u6", 10)])
@@ -190,7 +192,7 @@ def test_simulation_does_not_modify_the_controller_object() -> None:
     np.testing.assert_array_equal(c.state, before)
 
 
-# --- options beyond the paper -----------------------------------------------------------------------------------
+# --- options beyond the paper -------------------------------------------------------------------------------
 
 
 def _steady_total_variation(u: np.ndarray, dt: float, after_s: float) -> float:
@@ -201,7 +203,9 @@ def _steady_total_variation(u: np.ndarray, dt: float, after_s: float) -> float:
 def test_boundary_layer_removes_the_chattering_and_still_converges() -> None:
     settings = SimulationSettings(duration_s=4.0)
     plain = simulate_pendulum(make_pendulum_controller("u7"), (0.3, 0.5), settings)
-    smooth = simulate_pendulum(make_pendulum_controller("u7", overrides={"boundary_layer": 0.05}), (0.3, 0.5), settings)
+    smooth = simulate_pendulum(
+        make_pendulum_controller("u7", overrides={"boundary_layer": 0.05}), (0.3, 0.5), settings
+    )
     for trajectory in (plain, smooth):
         assert not trajectory.violated and abs(trajectory.final_state[0]) < 2e-3
     assert _steady_total_variation(smooth.u, 1e-4, 2.0) < 0.01 * _steady_total_variation(plain.u, 1e-4, 2.0)
@@ -214,14 +218,16 @@ def test_boundary_layer_removes_the_chattering_and_still_converges() -> None:
 def test_theta_n_driver_u_drives_n_hat_to_its_floor_but_v_does_not() -> None:
     settings = SimulationSettings(duration_s=2.0)
     by_v = simulate_pendulum(make_pendulum_controller("u7"), (0.5, 0.8), settings)
-    by_u = simulate_pendulum(make_pendulum_controller("u7", overrides={"theta_n_driver": "u"}), (0.5, 0.8), settings)
+    by_u = simulate_pendulum(
+        make_pendulum_controller("u7", overrides={"theta_n_driver": "u"}), (0.5, 0.8), settings
+    )
     assert by_v.summary.min_n_hat > 0.5  # spec §3: n̂ stayed ≥ 0.55 in the default runs
     assert by_u.summary.min_n_hat == pytest.approx(0.1, abs=1e-3)  # spec A3: driven to the floor ε_n
     assert by_u.summary.peak_abs_u > by_v.summary.peak_abs_u
     assert not by_u.violated and not by_v.violated
 
 
-# --- first-order laws -------------------------------------------------------------------------------------------
+# --- first-order laws ---------------------------------------------------------------------------------------
 
 
 def test_u1_is_2a_over_b_when_s_a_negative_else_zero_and_adapts() -> None:
@@ -230,7 +236,11 @@ def test_u1_is_2a_over_b_when_s_a_negative_else_zero_and_adapts() -> None:
         rho_before = c.rho_hat
         u = c.step(t, x, 1e-4)
         i = c.internals
-        a = -i.drift_estimate - math.copysign(1.0, i.s) * (12.0 + rho_before) if i.s != 0 else -i.drift_estimate
+        a = (
+            -i.drift_estimate - math.copysign(1.0, i.s) * (12.0 + rho_before)
+            if i.s != 0
+            else -i.drift_estimate
+        )
         assert u == pytest.approx(2 * a / 2.0 if i.s * a < 0 else 0.0)
         assert c.rho_hat == pytest.approx(rho_before + 1e-4 * 6.0 * abs(i.s))
     assert not np.allclose(c.theta, 0.8)
@@ -264,7 +274,9 @@ def test_signal_functions() -> None:
     from fasmc_hil.signals import nonzero_indicator, saturation, sign, signed_power, switching
 
     assert sign(0.0) == 0.0 and sign(-3.0) == -1.0 and sign(2.0) == 1.0
-    assert signed_power(-4.0, 0.5) == -2.0 and signed_power(-3.0, 2.0) == -9.0 and signed_power(0.0, 0.0) == 0.0
+    assert (
+        signed_power(-4.0, 0.5) == -2.0 and signed_power(-3.0, 2.0) == -9.0 and signed_power(0.0, 0.0) == 0.0
+    )
     assert signed_power(-0.3, 0.0) == -1.0 and signed_power(2.0, 2.5) == pytest.approx(2.0**2.5)
     assert saturation(3.0) == 1.0 and saturation(-0.25) == -0.25
     assert switching(0.01, 0.0) == 1.0 and switching(0.01, 0.1) == pytest.approx(0.1)

@@ -1,4 +1,4 @@
-"""Cart-pole physics (plant_emulator/dynamics.py) against its invariants, its linearisation and the spec's numbers."""
+"""Cart-pole physics (plant_emulator/dynamics.py): invariants, linearisation and the spec's numbers."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Gaussian fuzzy basis (fasmc_hil/fuzzy.py): normalisation, stability for huge inputs, Eq. 27 and its indexing."""
+"""Gaussian fuzzy basis (fasmc_hil/fuzzy.py): normalisation, stability for huge inputs, Eq. 27, indexing."""
 
 from __future__ import annotations
 
@@ -10,7 +10,23 @@ import pytest
 
 from fasmc_hil.fuzzy import FIRST_ORDER_BASIS, PENDULUM_BASIS, FuzzyBasis1D, GaussianPartition
 
-EXTREMES = [0.0, 1e-300, -1e-300, 0.3, -0.7, 2.0, -3.3, 1e6, -1e6, 1e150, -1e150, 1e300, -1e300, 1.7e308, -1.7e308]
+EXTREMES = [
+    0.0,
+    1e-300,
+    -1e-300,
+    0.3,
+    -0.7,
+    2.0,
+    -3.3,
+    1e6,
+    -1e6,
+    1e150,
+    -1e150,
+    1e300,
+    -1e300,
+    1.7e308,
+    -1.7e308,
+]
 
 
 def _eq27(x1: float, x2: float) -> np.ndarray:
@@ -76,6 +92,8 @@ def test_basis_is_continuous_across_the_midpoints_between_centres() -> None:
     [((0.0, 0.0, 1.0), 1.0, "increasing"), ((1.0, 0.0), 1.0, "increasing"), ((), 1.0, "centres"),
      ((0.0, math.nan), 1.0, "centres"), ((0.0, 1.0), 0.0, "width"), ((0.0, 1.0), math.inf, "width")],
 )  # fmt: skip
-def test_bad_partitions_are_rejected_naming_the_field(centres: tuple[float, ...], width: float, message: str) -> None:
+def test_bad_partitions_are_rejected_naming_the_field(
+    centres: tuple[float, ...], width: float, message: str
+) -> None:
     with pytest.raises(ValueError, match=message):
         GaussianPartition(centres, width)

@@ -1,4 +1,4 @@
-"""Offline simulator (fasmc_hil/simulation.py): ZOH, HIL conditions, batch, first-order benchmark, no-JIT mode."""
+"""Offline simulator (fasmc_hil/simulation.py): ZOH, HIL conditions, batch, first-order system, no-JIT."""
 
 from __future__ import annotations
 
@@ -24,11 +24,13 @@ from fasmc_hil.simulation import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-HIL_1KHZ = dict(control_period_s=1e-3)
+HIL_1KHZ = {"control_period_s": 1e-3}
 
 
 def test_zero_order_hold_at_the_control_period() -> None:
-    trajectory = simulate_pendulum(make_pendulum_controller("u7"), (0.3, 0.5), SimulationSettings(duration_s=0.5, **HIL_1KHZ))
+    trajectory = simulate_pendulum(
+        make_pendulum_controller("u7"), (0.3, 0.5), SimulationSettings(duration_s=0.5, **HIL_1KHZ)
+    )
     changes = np.nonzero(np.diff(trajectory.u))[0] + 1
     assert changes.size > 100  # the force does change ...
     assert np.all(changes % 10 == 0)  # ... but only at multiples of Tc = 10 dt
@@ -52,7 +54,7 @@ def test_angle_quantisation_and_differenced_rate() -> None:
     seen = trajectory.s[::10]
     np.testing.assert_allclose(seen / step, np.rint(seen / step), atol=1e-9)  # whole counts
     assert np.max(np.abs(seen - trajectory.x1[::10])) <= step / 2 + 1e-12
-    # the controller's ξ2 = ⌊x̂2⌉² + 1.69 ŝ with x̂2 the backward difference of the counts (rate 0 at the first sample)
+    # ξ2 = ⌊x̂2⌉² + 1.69 ŝ with x̂2 the backward difference of the counts (rate 0 at the first sample)
     rate = np.diff(seen) / 1e-3
     xi2_expected = np.abs(rate) * rate + 1.69 * seen[1:]
     np.testing.assert_allclose(trajectory.xi2[10::10], xi2_expected, rtol=1e-9, atol=1e-9)
@@ -63,7 +65,9 @@ def test_rate_low_pass_smooths_the_differenced_rate() -> None:
     base = dict(duration_s=1.0, encoder_counts_per_rev=4096, force_limit_n=100.0, **HIL_1KHZ)
     raw = simulate_pendulum(make_pendulum_controller("u7"), (0.3, 0.5), SimulationSettings(**base))
     filtered = simulate_pendulum(
-        make_pendulum_controller("u7"), (0.3, 0.5), SimulationSettings(rate_filter_time_constant_s=0.002, **base)
+        make_pendulum_controller("u7"),
+        (0.3, 0.5),
+        SimulationSettings(rate_filter_time_constant_s=0.002, **base),
     )
     roughness = [np.abs(np.diff(t.xi2[::10])).mean() for t in (raw, filtered)]
     assert roughness[1] < 0.5 * roughness[0]
@@ -78,7 +82,10 @@ def test_one_period_measurement_delay() -> None:
 
 def test_noise_is_reproducible_from_its_seed() -> None:
     c = make_pendulum_controller("u7")
-    runs = [simulate_pendulum(c, (0.3, 0.5), SimulationSettings(duration_s=0.3, noise_std=50.0, seed=seed)) for seed in (1, 1, 2)]
+    runs = [
+        simulate_pendulum(c, (0.3, 0.5), SimulationSettings(duration_s=0.3, noise_std=50.0, seed=seed))
+        for seed in (1, 1, 2)
+    ]
     quiet = simulate_pendulum(c, (0.3, 0.5), SimulationSettings(duration_s=0.3))
     np.testing.assert_array_equal(runs[0].x2, runs[1].x2)
     assert not np.array_equal(runs[0].x2, runs[2].x2)
@@ -88,16 +95,22 @@ def test_noise_is_reproducible_from_its_seed() -> None:
 def test_u7_at_1khz_holds_with_a_100n_limit_but_not_unlimited_nor_with_30n() -> None:
     """Issue 3, "What the physics says": the held kilonewton kick overshoots; a limited force brakes."""
     c = make_pendulum_controller("u7")
-    limited = simulate_pendulum(c, (0.5, 0.8), SimulationSettings(duration_s=3.0, force_limit_n=100.0, **HIL_1KHZ))
+    limited = simulate_pendulum(
+        c, (0.5, 0.8), SimulationSettings(duration_s=3.0, force_limit_n=100.0, **HIL_1KHZ)
+    )
     unlimited = simulate_pendulum(c, (0.5, 0.8), SimulationSettings(duration_s=3.0, **HIL_1KHZ))
-    too_weak = simulate_pendulum(c, (0.5, 0.8), SimulationSettings(duration_s=3.0, force_limit_n=30.0, **HIL_1KHZ))
+    too_weak = simulate_pendulum(
+        c, (0.5, 0.8), SimulationSettings(duration_s=3.0, force_limit_n=30.0, **HIL_1KHZ)
+    )
     assert limited.summary.max_abs_x1 < 0.51 and abs(limited.final_state[0]) < 1e-2
     assert unlimited.violated
     assert too_weak.violated and too_weak.summary.first_violation_s < 0.1
 
 
 def test_u7_under_paper_conditions_settles_inside_the_constraint() -> None:
-    trajectory = simulate_pendulum(make_pendulum_controller("u7"), (0.5, 0.8), SimulationSettings(duration_s=3.0))
+    trajectory = simulate_pendulum(
+        make_pendulum_controller("u7"), (0.5, 0.8), SimulationSettings(duration_s=3.0)
+    )
     summary = trajectory.summary
     assert 0.5 < summary.max_abs_x1 < 0.51 and not summary.violated
     assert summary.peak_abs_u > 1000.0
@@ -121,7 +134,9 @@ def test_batch_rows_equal_single_runs() -> None:
 
 def test_batch_of_different_controllers() -> None:
     controllers = [make_pendulum_controller("u8", overrides={"theta_n0": v}) for v in (0.6, 1.2)]
-    batch = simulate_pendulum_batch(controllers, np.array([[0.5, 0.8], [0.5, 0.8]]), SimulationSettings(duration_s=0.3))
+    batch = simulate_pendulum_batch(
+        controllers, np.array([[0.5, 0.8], [0.5, 0.8]]), SimulationSettings(duration_s=0.3)
+    )
     assert batch.max_abs_x1[0] != batch.max_abs_x1[1]
     with pytest.raises(ValueError, match="controller"):
         simulate_pendulum_batch(controllers, np.array([[0.5, 0.8]]))
@@ -147,7 +162,9 @@ def test_first_order_benchmark(name: str, b_reading: str) -> None:
     controller = FirstOrderController(name, FirstOrderParams(b_reading=b_reading))
     trajectory = simulate_first_order(controller, FirstOrderSettings(duration_s=2.0))
     n = 20_000
-    assert trajectory.t.shape == trajectory.x.shape == trajectory.u.shape == (n,) and trajectory.theta.shape == (n, 7)
+    assert trajectory.t.shape == trajectory.x.shape == trajectory.u.shape == (
+        n,
+    ) and trajectory.theta.shape == (n, 7)
     assert trajectory.x[0] == -0.1 and trajectory.s[0] == pytest.approx(-0.1)
     np.testing.assert_allclose(trajectory.x_d, 0.5 * np.sin(4 * trajectory.t), atol=1e-12)
     np.testing.assert_allclose(trajectory.s, trajectory.x - trajectory.x_d, atol=1e-12)
@@ -164,7 +181,8 @@ def test_same_results_with_numba_jit_disabled() -> None:
     """The VM may run with NUMBA_DISABLE_JIT=1: the plain-Python code must give the same trajectory."""
     script = (
         "from fasmc_hil.controllers import make_pendulum_controller as m;"
-        "from fasmc_hil.simulation import SimulationSettings as S, simulate_pendulum as sim, simulate_pendulum_batch as b;"
+        "from fasmc_hil.simulation import SimulationSettings as S, simulate_pendulum as sim,"
+        " simulate_pendulum_batch as b;"
         "import numpy as np;"
         "t = sim(m('u7'), (0.5, 0.8), S(duration_s=0.02, control_period_s=2e-4, encoder_counts_per_rev=4096,"
         " rate_filter_time_constant_s=1e-3, force_limit_n=500.0, noise_std=5.0));"
@@ -175,7 +193,9 @@ def test_same_results_with_numba_jit_disabled() -> None:
     outputs = []
     for disable in ("0", "1"):
         env["NUMBA_DISABLE_JIT"] = disable
-        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+        done = subprocess.run(
+            [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120, check=False
+        )
         assert done.returncode == 0, done.stderr
         outputs.append([float(v) for v in done.stdout.split()])
     np.testing.assert_allclose(outputs[0], outputs[1], rtol=1e-9)
