@@ -15,7 +15,7 @@ from fasmc_hil.controllers import (
     make_pendulum_controller,
 )
 from fasmc_hil.params import FirstOrderParams, SecondOrderParams, second_order_preset
-from fasmc_hil.simulation import SimulationSettings, simulate_pendulum
+from fasmc_hil.simulation import PendulumSummary, SimulationSettings, simulate_pendulum
 from plant_emulator.dynamics import CartPoleParams, rk4_components
 
 PENDULUM_NAMES = ["u3", "u4", "u5", "u6", "u7", "u8"]
@@ -281,3 +281,18 @@ def test_signal_functions() -> None:
     assert saturation(3.0) == 1.0 and saturation(-0.25) == -0.25
     assert switching(0.01, 0.0) == 1.0 and switching(0.01, 0.1) == pytest.approx(0.1)
     assert nonzero_indicator(0.0) == 0.0 and nonzero_indicator(-1e-300) == 1.0
+
+
+def test_sensitivity_runs_of_spec_a3_and_a4_are_reproduced() -> None:
+    """Spec A3 (θ_n driven by u) and A4 (ε_n = 1, so n̂ ≡ 1), from (0.5, 0.8): the spec's reference numbers."""
+    settings = SimulationSettings(duration_s=1.0)
+
+    def run(name: str, **overrides: object) -> PendulumSummary:
+        controller = make_pendulum_controller(name, overrides=overrides)
+        return simulate_pendulum(controller, (0.5, 0.8), settings).summary
+
+    u7_by_u = run("u7", theta_n_driver="u")
+    assert u7_by_u.peak_abs_u == pytest.approx(13.3e3, rel=0.01) and not u7_by_u.violated
+    assert run("u8", theta_n_driver="u").max_abs_x1 == pytest.approx(0.5138, abs=5e-4)
+    assert run("u8", eps_n=1.0).max_abs_x1 == pytest.approx(0.574, abs=1e-3)
+    assert run("u7", eps_n=1.0).min_n_hat == 1.0
