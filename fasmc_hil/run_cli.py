@@ -95,13 +95,16 @@ def main(args: argparse.Namespace) -> int:
         print(f"fasmc-hil run: {error}", file=sys.stderr)
         return EXIT_INVALID
     run_dir = args.out or default_run_dir(config)
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
     from fasmc_hil.run import execute_run  # the run stack only when a run happens
 
     print(f"fasmc-hil run: {describe(config)} -> {run_dir}", file=sys.stderr)
-    metrics = execute_run(config, run_dir, stop)
+    stop = threading.Event()
+    previous = {signum: signal.signal(signum, lambda *_: stop.set()) for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        metrics = execute_run(config, run_dir, stop)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     print(json.dumps(metrics, indent=2) if args.json else format_metrics(metrics, run_dir))
     return EXIT_CODES.get(metrics["outcome"], EXIT_INVALID)
 
