@@ -57,6 +57,7 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -572,7 +573,9 @@ def simulate_pendulum_batch(
     summaries = np.empty((count, N_SUMMARY))
     final_states = states  # adapted in place, row by row
     p_plant, opts = plant.as_array(), _pack_options(settings)
-    workers = max(1, min(threads or os.cpu_count() or 1, count))
+    # Without JIT the rows are plain Python (no parallelism under the GIL) and share numpy's global random
+    # state, so they run on one thread to stay reproducible.
+    workers = 1 if numba.config.DISABLE_JIT else max(1, min(threads or os.cpu_count() or 1, count))
     bounds = np.linspace(0, count, workers + 1).astype(np.int64)
 
     def run_chunk(chunk: int) -> None:

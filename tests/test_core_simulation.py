@@ -186,8 +186,8 @@ def test_same_results_with_numba_jit_disabled() -> None:
         "import numpy as np;"
         "t = sim(m('u7'), (0.5, 0.8), S(duration_s=0.02, control_period_s=2e-4, encoder_counts_per_rev=4096,"
         " rate_filter_time_constant_s=1e-3, force_limit_n=500.0, noise_std=5.0));"
-        "bt = b(m('u3'), np.array([[0.2, 0.1]]), S(duration_s=0.01));"
-        "print(repr(float(t.x1[-1])), repr(float(t.u.sum())), repr(float(bt.max_abs_x1[0])))"
+        "bt = b(m('u3'), np.array([[0.2, 0.1], [0.1, 0.3]]), S(duration_s=0.01, noise_std=5.0));"
+        "print(repr(float(t.x1[-1])), repr(float(t.u.sum())), *(repr(float(v)) for v in bt.final_state[:, 1]))"
     )
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     outputs = []
