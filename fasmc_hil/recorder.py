@@ -216,26 +216,39 @@ class RunRecorder:
         self._thread = threading.Thread(target=self._write_loop, name="fasmc-hil-recorder", daemon=True)
         self._thread.start()
 
-    def close(self, final_metrics: dict[str, Any] | None = None, plots: bool = True) -> None:
-        """Write out everything queued, the final metrics.json and the plots; close the files."""
+    def close(
+        self, final_metrics: Callable[[], dict[str, Any]] | None = None, plots: bool = True
+    ) -> dict[str, Any] | None:
+        """Write out everything queued, then the final metrics.json (from ``final_metrics``, called once all
+        rows are in) and the plots; close the files. Returns the final metrics."""
         self.trace.publish()
         self._closing.set()
         if self._thread is not None:
             self._thread.join()
         self._drain()
+        final = None
         if final_metrics is not None:
-            self.write_metrics(final_metrics)
+            final = final_metrics()
+            self.write_metrics(final)
+        if plots:
+            try:
+                self._write_plots()
+            except Exception as error:  # noqa: BLE001 - the data is written; a plotting failure is reported
+                self.event("warning", f"plots failed: {error!r}")
+                self._drain_events()
         self._candump.stop()
         self._blf.stop()
         self._trace_file.close()
         self._events_file.close()
-        if plots:
-            from fasmc_hil.run_plots import write_run_plots  # matplotlib only at the end
+        return final
 
-            write_run_plots(
-                self.run_dir / "plots", self._plot.array(len(self.columns)), self._col, self.config,
-                self.period_error, self.compute_time,
-            )
+    def _write_plots(self) -> None:
+        from fasmc_hil.run_plots import write_run_plots  # matplotlib only at the end
+
+        write_run_plots(
+            self.run_dir / "plots", self._plot.array(len(self.columns)), self._col, self.config,
+            self.period_error, self.compute_time,
+        )
 
     def figures(self) -> dict[str, Any]:
         """What the recorder itself measured: the paper's trajectory figures and the loop-timing statistics."""

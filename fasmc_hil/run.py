@@ -80,8 +80,8 @@ def execute_run(
     if recorder.writer_error is not None and outcome != "failed":
         outcome, reason = "failed", f"recorder failed: {recorder.writer_error!r}"
     recorder.event("run", reason, state=outcome)
-    final = run_metrics(config, recorder, loop, outcome, reason, emulator, error)
-    recorder.close(final)
+    final = recorder.close(lambda: run_metrics(config, recorder, loop, outcome, reason, emulator, error))
+    assert final is not None
     return final
 
 
