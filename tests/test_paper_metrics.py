@@ -139,3 +139,24 @@ def test_bad_settings_are_rejected_naming_the_field() -> None:
         TrajectoryMetrics(moving_average_window_s=0.0)
     with pytest.raises(ValueError, match="steady_start_s"):
         TrajectoryMetrics(steady_start_s=-1.0)
+
+
+def test_agrees_with_the_simulator_s_own_summary_of_a_real_run() -> None:
+    """Two independent computations of the same figures: in the jitted loop and streamed in chunks here."""
+    from fasmc_hil.controllers import make_pendulum_controller
+    from fasmc_hil.simulation import simulate_pendulum
+
+    traj = simulate_pendulum(make_pendulum_controller("u8"), (0.5, 0.8))
+    metrics = TrajectoryMetrics(delta_rad=traj.delta_rad)
+    for lo in range(0, traj.t.size, 1000):
+        chunk = slice(lo, lo + 1000)
+        metrics.update(traj.t[chunk], traj.x1[chunk], traj.s[chunk], traj.u[chunk], traj.x_cart[chunk])
+    summary, reference = metrics.summary(), traj.summary
+    dt = traj.settings.dt_s
+    assert summary["max_abs_x1_rad"] == pytest.approx(reference.max_abs_x1, rel=1e-6)
+    assert summary["reached_delta_t_s"] == pytest.approx(reference.first_violation_s)
+    assert summary["s_coarse_settled_t_s"] == pytest.approx(reference.settle_0p1_s, abs=1.5 * dt)
+    assert summary["s_fine_settled_t_s"] == pytest.approx(reference.settle_1em3_s, abs=1.5 * dt)
+    assert summary["peak_abs_u_n"] == pytest.approx(reference.peak_abs_u)
+    assert summary["rms_u_n"] == pytest.approx(reference.rms_u, rel=1e-9)
+    assert summary["cart_max_abs_x_m"] == pytest.approx(reference.max_abs_x_cart, rel=1e-4)

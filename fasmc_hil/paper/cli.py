@@ -21,7 +21,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)"
     )
-    parser.add_argument("--quick", action="store_true", help="shorter horizons (6 s / 5 s), same experiments")
+    parser.add_argument("--quick", action="store_true", help="shorter horizons (4 s / 3 s), same experiments")
 
 
 def verdict_table(claims: list[ClaimResult]) -> str:

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field, replace
 DT_S = 1e-4
 PENDULUM_DURATION_S = 15.0  # spec §4.3 / A22
 FIRST_ORDER_DURATION_S = 10.0  # spec §2.1 / A22
-QUICK_PENDULUM_DURATION_S = 6.0
-QUICK_FIRST_ORDER_DURATION_S = 5.0
+QUICK_PENDULUM_DURATION_S = 4.0  # still 1 s past the steady start (3 s)
+QUICK_FIRST_ORDER_DURATION_S = 3.0
 
 PAPER_X0_S3_2: tuple[tuple[float, float], ...] = ((0.5, 0.8), (0.4, 0.8), (0.3, 0.8), (0.2, 0.8), (0.1, 0.8))
 PAPER_X0_S3_3: tuple[tuple[float, float], ...] = ((0.3, 0.5), (-0.3, 0.5), (0.5, 0.8), (-0.5, 0.8))
@@ -23,7 +23,7 @@ FIRST_ORDER_CONTROLLERS: tuple[str, ...] = ("u1", "u2", "u2yh")
 # The noise run (C10): u3 from the boundary case, white d(t) on ẋ2 at these standard deviations (rad/s²).
 NOISE_CONTROLLER = "u3"
 NOISE_X0 = (0.5, 0.8)
-NOISE_LEVELS_RAD_S2: tuple[float, ...] = (0.0, 10.0, 30.0, 100.0)
+NOISE_LEVELS_RAD_S2: tuple[float, ...] = (0.0, 30.0, 100.0, 300.0)
 NOISE_SEED = 2024
 
 
@@ -93,7 +93,7 @@ def first_order_key(controller: str, b_reading: str) -> str:
 
 
 def paper_experiments(quick: bool = False) -> list[Experiment]:
-    """The whole list; ``quick`` keeps every experiment but shortens the horizons (6 s and 5 s)."""
+    """The whole list; ``quick`` keeps every experiment but shortens the horizons (4 s and 3 s)."""
     experiments: list[Experiment] = []
     for controller in ("u3", "u4", "u5", "u6"):
         experiments += [PendulumExperiment(pendulum_key(controller, x0), "s3.2", controller, x0) for x0 in PAPER_X0_S3_2]

@@ -198,13 +198,18 @@ def _x0_label(x0: Sequence[float]) -> str:
     return f"({x0[0]:g}, {x0[1]:g})"
 
 
+def _legend(ax: Axes) -> None:
+    """A fixed legend corner: matplotlib's 'best' placement search costs more than drawing the lines."""
+    ax.legend(fontsize=7, loc="upper right")
+
+
 def _phase(ax: Axes, runs: Runs, controller: str, x0s: Sequence[tuple[float, float]]) -> None:
     for x0 in x0s:
         trace = _trace(runs, pendulum_key(controller, x0))
         ax.plot(trace["s"], trace["s_dot"], lw=0.9, label=_x0_label(x0))
     ax.plot([0.0], [0.0], "k+", ms=10)
     ax.set(xlabel="s (rad)", ylabel="ṡ (rad/s)", title=f"{controller}: s–ṡ phase plane")
-    ax.legend(fontsize=7)
+    _legend(ax)
 
 
 def _x1(ax: Axes, runs: Runs, keys: Mapping[str, str], t_max_s: float | None = None, title: str = "") -> None:
@@ -226,7 +231,7 @@ def _x1(ax: Axes, runs: Runs, keys: Mapping[str, str], t_max_s: float | None = N
         pad = 0.05 * (high - low)
         ax.set(xlim=(0.0, t_max_s), ylim=(low - pad, high + pad))
     ax.set(xlabel="t (s)", ylabel="x1 (rad)", title=title or "x1(t), constraint ±δ")
-    ax.legend(fontsize=7)
+    _legend(ax)
 
 
 def _u_scale(ax: Axes, symlog: bool) -> None:
@@ -242,7 +247,7 @@ def _u_full(ax: Axes, runs: Runs, keys: Mapping[str, str], symlog: bool = True) 
         ax.fill_between(band["t_s"], band["min"], band["max"], alpha=0.5, label=label, lw=0.5)
     _u_scale(ax, symlog)
     ax.set(xlabel="t (s)", title="u(t), min/max envelope")
-    ax.legend(fontsize=7)
+    _legend(ax)
 
 
 def _u_zoom(ax: Axes, runs: Runs, keys: Mapping[str, str]) -> None:
@@ -251,7 +256,7 @@ def _u_zoom(ax: Axes, runs: Runs, keys: Mapping[str, str]) -> None:
         ax.plot([t * 1e3 for t in early["t_s"]], early["u"], lw=0.7, label=label)
     _u_scale(ax, symlog=True)
     ax.set(xlabel="t (ms)", title="u(t), first 50 ms (every sample)")
-    ax.legend(fontsize=7)
+    _legend(ax)
 
 
 def _phase_figure(runs: Runs, controller: str, x0s: Sequence[tuple[float, float]]) -> plt.Figure:
@@ -278,7 +283,7 @@ def _comparison_noise_figure(runs: Runs) -> plt.Figure:
         right.plot(trace["t_s"], trace["s"], lw=0.7, label=f"σ = {level:g} rad/s²")
     right.set_ylim(-0.05, 0.05)
     right.set(xlabel="t (s)", ylabel="s (rad)", title="u3 from (0.5, 0.8) with white noise on ẋ2")
-    right.legend(fontsize=7)
+    _legend(right)
     return fig
 
 
@@ -298,7 +303,7 @@ def _first_order_figure(runs: Runs) -> plt.Figure:
         _u_full(row[2], runs, keys, symlog=False)
         row[2].set_title(f"b = {reading}: u(t), min/max envelope")
         for ax in row[:2]:
-            ax.legend(fontsize=7)
+            _legend(ax)
     return fig
 
 
@@ -345,7 +350,7 @@ def figure_specs() -> list[FigureSpec]:
 def render_figure(spec: FigureSpec, runs: Runs, out_dir: Path) -> Path:
     """Draw one figure from (at least) its runs and save it as PNG."""
     fig = spec.draw(runs)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.13, top=0.9, wspace=0.3, hspace=0.45)
     path = out_dir / spec.filename
     fig.savefig(path, dpi=FIGURE_DPI)
     plt.close(fig)
