@@ -138,7 +138,15 @@ def model_bound(x1: float, x2: float, delta: float, plant: np.ndarray) -> float:
 def pendulum_law_step(
     p: np.ndarray, state: np.ndarray, x1: float, x2: float, dt: float, internals: np.ndarray
 ) -> float:
-    """One sample of u3..u8 (spec §4.4): force (N) from (x1, x2); adapts θ_m, θ_n in place (Euler over dt)."""
+    """One sample of u3..u8 (spec §4.4): force (N) from (x1, x2); adapts θ_m, θ_n in place (Euler over dt).
+
+    A non-finite measurement gives a NaN force and leaves the state untouched (one bad sample must not poison
+    θ for good; the caller's safety layer acts on the NaN).
+    """
+    if not (math.isfinite(x1) and math.isfinite(x2)):
+        for i in range(I_VIOLATED):
+            internals[i] = math.nan
+        return math.nan
     law = int(p[K_LAW])
     s = x1
     xi2 = signed_power(x2, p[K_RATE_EXP]) + p[K_XI2_GAIN] * signed_power(s, p[K_ANGLE_EXP])
@@ -319,7 +327,14 @@ def pack_first_order_law(law: int, params: FirstOrderParams) -> np.ndarray:
 def first_order_law_step(
     p: np.ndarray, state: np.ndarray, t: float, x: float, dt: float, internals: np.ndarray
 ) -> float:
-    """One sample of u1 / u2 / u2yh at time t for the state x; u1 adapts θ and ρ̂ in place (Euler over dt)."""
+    """One sample of u1 / u2 / u2yh at time t for the state x; u1 adapts θ and ρ̂ in place (Euler over dt).
+
+    A non-finite x gives NaN and leaves the state untouched.
+    """
+    if not (math.isfinite(t) and math.isfinite(x)):
+        for i in range(internals.shape[0]):
+            internals[i] = math.nan
+        return math.nan
     law = int(p[F_LAW])
     x_d = fos.reference(t)[0]
     s = x - x_d

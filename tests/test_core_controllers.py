@@ -296,3 +296,19 @@ def test_sensitivity_runs_of_spec_a3_and_a4_are_reproduced() -> None:
     assert run("u8", theta_n_driver="u").max_abs_x1 == pytest.approx(0.5138, abs=5e-4)
     assert run("u8", eps_n=1.0).max_abs_x1 == pytest.approx(0.574, abs=1e-3)
     assert run("u7", eps_n=1.0).min_n_hat == 1.0
+
+
+@pytest.mark.parametrize("name", PENDULUM_NAMES)
+def test_a_non_finite_measurement_gives_nan_and_leaves_the_state_untouched(name: str) -> None:
+    c = make_pendulum_controller(name)
+    c.step(0.2, 0.1, 1e-3)
+    before = c.state.copy()
+    for x1, x2 in ((math.nan, 0.1), (0.2, math.inf), (-math.inf, math.nan)):
+        assert math.isnan(c.step(x1, x2, 1e-3))
+        assert math.isnan(c.internals.s)
+    np.testing.assert_array_equal(c.state, before)
+    assert math.isfinite(c.step(0.2, 0.1, 1e-3))
+    first_order = FirstOrderController("u1")
+    state = first_order.state.copy()
+    assert math.isnan(first_order.step(0.0, math.nan, 1e-4))
+    np.testing.assert_array_equal(first_order.state, state)
