@@ -7,6 +7,7 @@ simulator or the metrics that moves any of these quantities fails here.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from typing import Any
 
@@ -52,7 +53,8 @@ def test_c2_u4_stops_just_short_of_delta_and_crosses_only_with_a_larger_initial_
     variant = runs[pendulum_key("u4", BOUNDARY, THETA_N0_VARIANT.label)]
     assert variant["extras"]["initial_n_hat"] == pytest.approx(1.0)
     assert variant["metrics"]["max_abs_x1_rad"] >= DELTA
-    assert _m(runs, pendulum_key("u5", BOUNDARY))["max_abs_x1_rad"] >= DELTA  # the plain 2-sliding law crosses
+    # The plain 2-sliding law crosses.
+    assert _m(runs, pendulum_key("u5", BOUNDARY))["max_abs_x1_rad"] >= DELTA
 
 
 def test_c3_u7_stays_inside_and_u8_crosses_within_tens_of_milliseconds(runs: Runs) -> None:
@@ -74,7 +76,9 @@ def test_c4_c5_proposed_controllers_settle_well_before_the_paper_s_times(runs: R
 
 
 @pytest.mark.parametrize("controller", ["u3", "u7"])
-def test_c6_kilonewton_peak_in_the_first_millisecond_then_tens_of_newtons(runs: Runs, controller: str) -> None:
+def test_c6_kilonewton_peak_in_the_first_millisecond_then_tens_of_newtons(
+    runs: Runs, controller: str
+) -> None:
     m = _m(runs, pendulum_key(controller, BOUNDARY))
     assert m["peak_abs_u_n"] > 1000.0
     assert m["peak_abs_u_t_s"] <= 1e-3
@@ -109,7 +113,7 @@ def test_c9_every_listed_initial_state_reaches_the_origin_of_the_phase_plane(run
 def test_c10_residual_sliding_variable_grows_with_noise_without_breaking_the_constraint(runs: Runs) -> None:
     levels = sorted(NOISE_LEVELS_RAD_S2)
     residual = [_m(runs, noise_key(level))["steady_max_abs_s"] for level in levels]
-    assert all(a < b for a, b in zip(residual, residual[1:]))
+    assert all(a < b for a, b in itertools.pairwise(residual))
     assert residual[-1] > 5.0 * residual[0]
     assert all(_m(runs, noise_key(level))["max_abs_x1_rad"] < DELTA for level in levels)
 
@@ -130,5 +134,7 @@ def test_first_order_tracking_under_both_readings_of_b(runs: Runs) -> None:
 def test_every_claim_comes_out_as_the_spec_expects(runs: Runs) -> None:
     claims = evaluate_claims(runs)
     assert [c.claim_id for c in claims] == [f"C{i}" for i in range(1, 12)] + ["F1", "F2", "F3"]
-    mismatched = {c.claim_id: (c.verdict, c.expected, c.measured) for c in claims if not c.matches_expectation}
+    mismatched = {
+        c.claim_id: (c.verdict, c.expected, c.measured) for c in claims if not c.matches_expectation
+    }
     assert not mismatched

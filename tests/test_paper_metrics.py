@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -20,7 +21,7 @@ def _feed(metrics: TrajectoryMetrics, chunk_sizes: list[int] | None, **signals: 
     n = signals["t_s"].size
     edges = [0, n] if chunk_sizes is None else np.cumsum([0, *chunk_sizes]).tolist()
     assert edges[-1] == n
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in itertools.pairwise(edges):
         metrics.update(**{k: v[lo:hi] for k, v in signals.items()})
     return metrics.summary()
 
@@ -74,7 +75,9 @@ def test_moving_average_of_a_ramp_lags_by_half_a_window() -> None:
 
 def test_cart_drift() -> None:
     t = _time(4.0)
-    summary = _feed(TrajectoryMetrics(), None, t_s=t, x1_rad=0 * t, s=0 * t, u_n=0 * t, x_cart_m=3.0 * t - t**2)
+    summary = _feed(
+        TrajectoryMetrics(), None, t_s=t, x1_rad=0 * t, s=0 * t, u_n=0 * t, x_cart_m=3.0 * t - t**2
+    )
     assert summary["cart_final_x_m"] == pytest.approx(-4.0)
     assert summary["cart_max_abs_x_m"] == pytest.approx(4.0)
     no_cart = _feed(TrajectoryMetrics(), None, t_s=t, x1_rad=0 * t, s=0 * t, u_n=0 * t)

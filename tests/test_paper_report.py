@@ -19,6 +19,7 @@ def quick_report(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("paper-report")
     done = subprocess.run(
         [sys.executable, "-m", "fasmc_hil.cli", "paper", "--quick", "--jobs", "2", "--out", str(out)],
+        check=False,
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,
@@ -33,7 +34,7 @@ def _claims_rows(report_md: str) -> dict[str, list[str]]:
     section = report_md.split("## Claims", 1)[1].split("\n## ", 1)[0]
     rows = {}
     for line in section.splitlines():
-        if line.startswith("| C") or line.startswith("| F"):
+        if line.startswith(("| C", "| F")):
             cells = [cell.strip() for cell in line.strip().strip("|").split(" | ")]
             rows[cells[0]] = cells
     return rows

@@ -7,6 +7,7 @@ the report shows both what this reproduction measured and whether that is what t
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
@@ -257,7 +258,7 @@ def _c10(results: RunResults) -> ClaimResult:
     runs = [_m(results, noise_key(level)) for level in levels]
     residual = [m["steady_max_abs_s"] for m in runs]
     peak_x1 = max(m["max_abs_x1_rad"] for m in runs)
-    grows = all(a < b for a, b in zip(residual, residual[1:]))
+    grows = all(a < b for a, b in itertools.pairwise(residual))
     steady_start_s = runs[0]["steady_start_s"]
     return ClaimResult(
         "C10",
@@ -336,7 +337,20 @@ def _f3(results: RunResults) -> ClaimResult:
 
 
 CLAIMS: tuple[Callable[[RunResults], ClaimResult], ...] = (
-    _c1, _c2, _c3, _c4, _c5, _c6, _c7, _c8, _c9, _c10, _c11, _f1, _f2, _f3,
+    _c1,
+    _c2,
+    _c3,
+    _c4,
+    _c5,
+    _c6,
+    _c7,
+    _c8,
+    _c9,
+    _c10,
+    _c11,
+    _f1,
+    _f2,
+    _f3,
 )
 
 

@@ -17,7 +17,9 @@ DEFAULT_OUT_DIR = Path("reports/paper")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT_DIR, help=f"report directory ({DEFAULT_OUT_DIR})")
+    parser.add_argument(
+        "--out", type=Path, default=DEFAULT_OUT_DIR, help=f"report directory ({DEFAULT_OUT_DIR})"
+    )
     parser.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)"
     )
@@ -28,7 +30,8 @@ def verdict_table(claims: list[ClaimResult]) -> str:
     """Plain-text table of the verdicts for the terminal."""
     rows = [("claim", "verdict", "spec expects", "as expected", "measured")]
     rows += [
-        (c.claim_id, c.verdict, c.expected, "yes" if c.matches_expectation else "NO", c.measured) for c in claims
+        (c.claim_id, c.verdict, c.expected, "yes" if c.matches_expectation else "NO", c.measured)
+        for c in claims
     ]
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
     return "\n".join(

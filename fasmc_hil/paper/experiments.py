@@ -96,7 +96,9 @@ def paper_experiments(quick: bool = False) -> list[Experiment]:
     """The whole list; ``quick`` keeps every experiment but shortens the horizons (4 s and 3 s)."""
     experiments: list[Experiment] = []
     for controller in ("u3", "u4", "u5", "u6"):
-        experiments += [PendulumExperiment(pendulum_key(controller, x0), "s3.2", controller, x0) for x0 in PAPER_X0_S3_2]
+        experiments += [
+            PendulumExperiment(pendulum_key(controller, x0), "s3.2", controller, x0) for x0 in PAPER_X0_S3_2
+        ]
     experiments.append(
         PendulumExperiment(
             pendulum_key("u4", (0.5, 0.8), THETA_N0_VARIANT.label),
@@ -107,7 +109,9 @@ def paper_experiments(quick: bool = False) -> list[Experiment]:
         )
     )
     for controller in ("u7", "u8"):
-        experiments += [PendulumExperiment(pendulum_key(controller, x0), "s3.3", controller, x0) for x0 in PAPER_X0_S3_3]
+        experiments += [
+            PendulumExperiment(pendulum_key(controller, x0), "s3.3", controller, x0) for x0 in PAPER_X0_S3_3
+        ]
     experiments += [
         PendulumExperiment(
             noise_key(level), "noise", NOISE_CONTROLLER, NOISE_X0, noise_std_rad_s2=level, seed=NOISE_SEED

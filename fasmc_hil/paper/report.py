@@ -17,11 +17,11 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.axes import Axes
 
-from fasmc_hil.paper.claims import DELTA_RAD, ClaimResult  # noqa: E402
-from fasmc_hil.paper.experiments import (  # noqa: E402
+from fasmc_hil.paper.claims import DELTA_RAD, ClaimResult
+from fasmc_hil.paper.experiments import (
     FIRST_ORDER_B_READINGS,
     NOISE_LEVELS_RAD_S2,
     PAPER_X0_S3_2,
@@ -31,7 +31,7 @@ from fasmc_hil.paper.experiments import (  # noqa: E402
     noise_key,
     pendulum_key,
 )
-from fasmc_hil.paper.pool import pool_context  # noqa: E402
+from fasmc_hil.paper.pool import pool_context
 
 Runs = Mapping[str, Mapping[str, Any]]
 BOUNDARY_X0 = (0.5, 0.8)
@@ -53,7 +53,9 @@ def write_report(
     return [report_path, results_path, *figures]
 
 
-def results_document(runs: Runs, claims: Sequence[ClaimResult], settings: Mapping[str, Any]) -> dict[str, Any]:
+def results_document(
+    runs: Runs, claims: Sequence[ClaimResult], settings: Mapping[str, Any]
+) -> dict[str, Any]:
     """Every figure of the report as one JSON document (traces are left to the PNGs)."""
     return {
         "settings": dict(settings),
@@ -88,7 +90,15 @@ def claims_table(claims: Sequence[ClaimResult]) -> str:
     return _table(
         ["id", "paper claim", "testable form", "measured", "verdict", "spec expects", "as expected"],
         (
-            [c.claim_id, c.paper_claim, c.testable_form, c.measured, c.verdict, c.expected, c.matches_expectation]
+            [
+                c.claim_id,
+                c.paper_claim,
+                c.testable_form,
+                c.measured,
+                c.verdict,
+                c.expected,
+                c.matches_expectation,
+            ]
             for c in claims
         ),
     )
@@ -262,7 +272,12 @@ def _u_zoom(ax: Axes, runs: Runs, keys: Mapping[str, str]) -> None:
 def _phase_figure(runs: Runs, controller: str, x0s: Sequence[tuple[float, float]]) -> plt.Figure:
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     _phase(left, runs, controller, x0s)
-    _x1(right, runs, {_x0_label(x0): pendulum_key(controller, x0) for x0 in x0s}, title=f"{controller}: x1(t), ±δ")
+    _x1(
+        right,
+        runs,
+        {_x0_label(x0): pendulum_key(controller, x0) for x0 in x0s},
+        title=f"{controller}: x1(t), ±δ",
+    )
     return fig
 
 

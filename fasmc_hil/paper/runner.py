@@ -29,7 +29,12 @@ from fasmc_hil.paper.experiments import (
 from fasmc_hil.paper.pool import pool_context
 from fasmc_hil.paper.traces import decimate
 from fasmc_hil.params import FirstOrderParams
-from fasmc_hil.simulation import FirstOrderSettings, SimulationSettings, simulate_first_order, simulate_pendulum
+from fasmc_hil.simulation import (
+    FirstOrderSettings,
+    SimulationSettings,
+    simulate_first_order,
+    simulate_pendulum,
+)
 from plant_emulator.dynamics import CartPoleParams
 
 TAIL_WINDOW_S = 1.0  # C9: the origin of the phase plane is judged over the last second
@@ -64,14 +69,23 @@ def run_pendulum(experiment: PendulumExperiment) -> RunResult:
         "final_v_cart_m_s": float(traj.final_state[3]),
         "diverged": traj.summary.diverged,
     }
-    trace = decimate(traj.t, {"x1_rad": traj.x1, "s": traj.s, "s_dot": traj.x2, "x_cart_m": traj.x_cart}, {"u": traj.u})
-    return {"experiment": {"kind": "pendulum", **asdict(experiment)}, "metrics": metrics.summary(), "extras": extras, "trace": trace}
+    trace = decimate(
+        traj.t, {"x1_rad": traj.x1, "s": traj.s, "s_dot": traj.x2, "x_cart_m": traj.x_cart}, {"u": traj.u}
+    )
+    return {
+        "experiment": {"kind": "pendulum", **asdict(experiment)},
+        "metrics": metrics.summary(),
+        "extras": extras,
+        "trace": trace,
+    }
 
 
 def run_first_order(experiment: FirstOrderExperiment) -> RunResult:
     """Simulate one first-order experiment and measure it (TrajectoryMetrics sees s as its x1 and s)."""
     controller = FirstOrderController(experiment.controller, FirstOrderParams(b_reading=experiment.b_reading))
-    traj = simulate_first_order(controller, FirstOrderSettings(duration_s=experiment.duration_s, dt_s=experiment.dt_s))
+    traj = simulate_first_order(
+        controller, FirstOrderSettings(duration_s=experiment.duration_s, dt_s=experiment.dt_s)
+    )
     metrics = TrajectoryMetrics(steady_start_s=0.0)
     metrics.update(traj.t, traj.s, traj.s, traj.u)
     settled = traj.t >= TRACKING_SETTLE_S
@@ -85,7 +99,12 @@ def run_first_order(experiment: FirstOrderExperiment) -> RunResult:
         "tracking_rms_after_1s": float(np.sqrt(np.mean(traj.s[settled] ** 2))),
     }
     trace = decimate(traj.t, {"x": traj.x, "x_d": traj.x_d, "s": traj.s}, {"u": traj.u})
-    return {"experiment": {"kind": "first_order", **asdict(experiment)}, "metrics": metrics.summary(), "extras": extras, "trace": trace}
+    return {
+        "experiment": {"kind": "first_order", **asdict(experiment)},
+        "metrics": metrics.summary(),
+        "extras": extras,
+        "trace": trace,
+    }
 
 
 def run_experiment(experiment: Experiment) -> RunResult:
@@ -94,7 +113,9 @@ def run_experiment(experiment: Experiment) -> RunResult:
     return run_first_order(experiment)
 
 
-def run_experiments(experiments: Sequence[Experiment], jobs: int = 1, progress: bool = False) -> dict[str, RunResult]:
+def run_experiments(
+    experiments: Sequence[Experiment], jobs: int = 1, progress: bool = False
+) -> dict[str, RunResult]:
     """Every experiment's result by key, in the order given; ``jobs`` > 1 runs them on a process pool."""
     keys = [e.key for e in experiments]
     if len(set(keys)) != len(keys):

@@ -14,7 +14,9 @@ ENVELOPE_BUCKETS = 1500
 EARLY_WINDOW_S = 0.05
 
 
-def decimation_indices(t_s: np.ndarray, max_points: int = PLOT_POINTS, early_window_s: float = EARLY_WINDOW_S) -> np.ndarray:
+def decimation_indices(
+    t_s: np.ndarray, max_points: int = PLOT_POINTS, early_window_s: float = EARLY_WINDOW_S
+) -> np.ndarray:
     """Sorted sample indices: all samples with t - t0 < early_window_s, ~max_points evenly after, the last."""
     n = t_s.shape[0]
     early = np.flatnonzero(t_s - t_s[0] < early_window_s)
@@ -22,7 +24,9 @@ def decimation_indices(t_s: np.ndarray, max_points: int = PLOT_POINTS, early_win
     return np.unique(np.concatenate([early, np.arange(0, n, stride), [n - 1]]))
 
 
-def envelope(t_s: np.ndarray, values: np.ndarray, n_buckets: int = ENVELOPE_BUCKETS) -> dict[str, list[float]]:
+def envelope(
+    t_s: np.ndarray, values: np.ndarray, n_buckets: int = ENVELOPE_BUCKETS
+) -> dict[str, list[float]]:
     """Per bucket of equal sample count: its first time, and the min and max of the values in it."""
     n = values.shape[0]
     edges = np.unique(np.linspace(0, n, min(n_buckets, n) + 1).astype(np.int64))
@@ -34,7 +38,9 @@ def envelope(t_s: np.ndarray, values: np.ndarray, n_buckets: int = ENVELOPE_BUCK
     }
 
 
-def decimate(t_s: np.ndarray, signals: dict[str, np.ndarray], switching: dict[str, np.ndarray]) -> dict[str, object]:
+def decimate(
+    t_s: np.ndarray, signals: dict[str, np.ndarray], switching: dict[str, np.ndarray]
+) -> dict[str, object]:
     """Plot-ready trace: smooth ``signals`` at decimation_indices, envelopes and the early window of ``switching``."""
     indices = decimation_indices(t_s)
     early = t_s - t_s[0] < EARLY_WINDOW_S
@@ -42,5 +48,8 @@ def decimate(t_s: np.ndarray, signals: dict[str, np.ndarray], switching: dict[st
         "t_s": t_s[indices].tolist(),
         **{name: values[indices].tolist() for name, values in signals.items()},
         "envelopes": {name: envelope(t_s, values) for name, values in switching.items()},
-        "early": {"t_s": t_s[early].tolist(), **{name: values[early].tolist() for name, values in switching.items()}},
+        "early": {
+            "t_s": t_s[early].tolist(),
+            **{name: values[early].tolist() for name, values in switching.items()},
+        },
     }
