@@ -158,7 +158,7 @@ def _c4(results: RunResults) -> ClaimResult:
 
 def _c5(results: RunResults) -> ClaimResult:
     worst, t_s = _worst_settling(results, "s_fine_settled_t_s")
-    duration_s = _m(results, worst)["duration_s"]
+    duration_s = results[worst]["experiment"]["duration_s"]
     return ClaimResult(
         "C5",
         "the equilibrium is reached within 15 s",
