@@ -276,3 +276,21 @@ def test_an_unarmed_attach_only_ever_sends_disabled_zero_force_frames(tmp_path: 
     assert feedback_before >= cfg.loop.live_feedback_frames, "nothing sent before the feedback was live"
     assert emulator.drive.state is not NodeState.ENABLED
     assert np.allclose(emulator.plant_state[:2], cfg.x0), "the plant stayed held: the drive was never enabled"
+
+
+def test_the_emulator_process_command_carries_every_setting_of_the_run() -> None:
+    from plant_emulator.__main__ import build_parser, settings_from_args
+
+    from fasmc_hil.run import emulator_command
+
+    cfg = RunConfig.model_validate({
+        "bus": {"interface": "socketcan", "channel": "vcan0", "bitrate": 500_000, "node_id": 3},
+        "x0": (0.3, -0.2),
+        "rate_hz": 200.0,
+        "encoder": {"pole_counts_per_rev": 8192},
+        "emulator": {"drive_watchdog_timeout_s": 0.2,
+                     "faults": {"sensor_noise_rad": 0.001, "track_half_length_m": 3.0, "disturbance": "sine"}},
+    })
+    command = emulator_command(cfg)
+    assert command[1:3] == ["-m", "plant_emulator"]
+    assert settings_from_args(build_parser().parse_args(command[3:])) == EmulatorSettings.from_run_config(cfg)
