@@ -53,7 +53,12 @@ class WorkerManager:
     """Starts, stops and follows the worker processes of the active runs."""
 
     def __init__(
-        self, store: RunStore, runs_dir: Path, fanout: Fanout, observer: RunObserver, stream_max_rate_hz: float
+        self,
+        store: RunStore,
+        runs_dir: Path,
+        fanout: Fanout,
+        observer: RunObserver,
+        stream_max_rate_hz: float,
     ) -> None:
         self._store = store
         self._runs_dir = runs_dir
@@ -89,7 +94,9 @@ class WorkerManager:
             self._active[run_id] = active
         self._observer.run_started(run_id, run_dir / "trace.csv")
         self._advance(run_id, "starting", f"worker process {process.pid} started")
-        reader = threading.Thread(target=self._follow, args=(active,), name=f"reader-{run_id[:8]}", daemon=True)
+        reader = threading.Thread(
+            target=self._follow, args=(active,), name=f"reader-{run_id[:8]}", daemon=True
+        )
         with self._lock:
             self._readers = [thread for thread in self._readers if thread.is_alive()] + [reader]
         reader.start()
@@ -143,7 +150,9 @@ class WorkerManager:
             active.process.join(_POLL_S * 10)
             if not finished:
                 code = active.process.exitcode
-                self._finish(active.run_id, "failed", f"worker process exited with code {code} before a result")
+                self._finish(
+                    active.run_id, "failed", f"worker process exited with code {code} before a result"
+                )
         finally:
             with self._lock:
                 self._active.pop(active.run_id, None)
@@ -199,7 +208,9 @@ class WorkerManager:
             self._publish_state(run_id, state, reason)
 
     def _publish_state(self, run_id: str, state: str, reason: str) -> None:
-        self._fanout.publish(run_id, {"event": "state", "data": {"scope": "run", "state": state, "reason": reason}})
+        self._fanout.publish(
+            run_id, {"event": "state", "data": {"scope": "run", "state": state, "reason": reason}}
+        )
 
     def _finish(self, run_id: str, state: str, reason: str) -> None:
         """Record the final state (a fault or failure also as the fault reason, unless one is known) and end

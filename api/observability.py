@@ -100,15 +100,31 @@ def _section(snapshot: dict[str, Any], section: str) -> dict[str, Any]:
 
 #: (metric name, help, how to read it from a metrics snapshot: keys as in metrics.json) of the active runs.
 RUN_COUNTERS: tuple[tuple[str, str, Callable[[dict[str, Any]], Any]], ...] = (
-    ("fasmc_loop_overruns", "Loop periods that overran (active run)", lambda m: _section(m, "loop").get("overruns")),
-    ("fasmc_frames_lost", "Feedback frames lost: alive-counter gaps (active run)",
-     lambda m: _section(m, "frames").get("lost")),
-    ("fasmc_frames_rejected", "Frames rejected as malformed (active run)",
-     lambda m: _section(m, "frames").get("rejected")),
-    ("fasmc_safety_trips", "Safety-layer trips (active run)",
-     lambda m: sum(_section(m, "safety").get("trips", {}).values()) if "safety" in m else None),
-    ("fasmc_safety_interventions", "Cycles in which the safety layer changed the force (active run)",
-     lambda m: _section(m, "safety").get("interventions")),
+    (
+        "fasmc_loop_overruns",
+        "Loop periods that overran (active run)",
+        lambda m: _section(m, "loop").get("overruns"),
+    ),
+    (
+        "fasmc_frames_lost",
+        "Feedback frames lost: alive-counter gaps (active run)",
+        lambda m: _section(m, "frames").get("lost"),
+    ),
+    (
+        "fasmc_frames_rejected",
+        "Frames rejected as malformed (active run)",
+        lambda m: _section(m, "frames").get("rejected"),
+    ),
+    (
+        "fasmc_safety_trips",
+        "Safety-layer trips (active run)",
+        lambda m: sum(_section(m, "safety").get("trips", {}).values()) if "safety" in m else None,
+    ),
+    (
+        "fasmc_safety_interventions",
+        "Cycles in which the safety layer changed the force (active run)",
+        lambda m: _section(m, "safety").get("interventions"),
+    ),
 )
 
 
@@ -147,11 +163,15 @@ class RunObserver(Collector):
             runs.add_metric([state], counts.get(state, 0))
         yield runs
         with self._lock:
-            timing = {run_id: {k: (v.buckets(), v.sum_s) for k, v in f.timing.items()} for run_id, f in self._runs.items()}
+            timing = {
+                run_id: {k: (v.buckets(), v.sum_s) for k, v in f.timing.items()}
+                for run_id, f in self._runs.items()
+            }
             snapshots = {run_id: dict(figures.snapshot) for run_id, figures in self._runs.items()}
         for name in TIMING_COLUMNS:
             family = HistogramMetricFamily(
-                f"fasmc_loop_{name}_seconds", f"Loop {name.replace('_', ' ')} per cycle of the active run",
+                f"fasmc_loop_{name}_seconds",
+                f"Loop {name.replace('_', ' ')} per cycle of the active run",
                 labels=["run_id"],
             )
             for run_id, histograms in timing.items():
@@ -175,7 +195,9 @@ class HttpMetrics:
             "fasmc_http_requests", "HTTP requests handled", ["method", "route", "status"], registry=registry
         )
         self.latency = Histogram(
-            "fasmc_http_request_duration_seconds", "HTTP request handling time", ["method", "route"],
+            "fasmc_http_request_duration_seconds",
+            "HTTP request handling time",
+            ["method", "route"],
             registry=registry,
         )
 

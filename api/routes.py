@@ -91,7 +91,9 @@ def list_runs(
     offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
 ) -> RunPage:
     records, total = request.app.state.store.list(state, limit, offset)
-    return RunPage(items=[RunSummary.of(record) for record in records], total=total, limit=limit, offset=offset)
+    return RunPage(
+        items=[RunSummary.of(record) for record in records], total=total, limit=limit, offset=offset
+    )
 
 
 @runs.get("/{run_id}", summary="One run: state, timestamps, configuration, safety state, live counters")
@@ -168,7 +170,9 @@ def get_trace(
 @runs.get(
     "/{run_id}/canlog",
     summary="The recorded CAN traffic: candump text (default) or BLF",
-    responses={200: {"content": {"text/plain": {}, "application/octet-stream": {}}, "description": "CAN log"}},
+    responses={
+        200: {"content": {"text/plain": {}, "application/octet-stream": {}}, "description": "CAN log"}
+    },
     response_class=FileResponse,
 )
 def get_canlog(

@@ -196,7 +196,8 @@ class RunStore:
     def history(self, run_id: str) -> list[StateChange]:
         with self._lock:
             rows = self._db.execute(
-                "SELECT at, scope, state, reason FROM state_changes WHERE run_id = ? ORDER BY rowid", (run_id,)
+                "SELECT at, scope, state, reason FROM state_changes WHERE run_id = ? ORDER BY rowid",
+                (run_id,),
             ).fetchall()
         return [StateChange(**dict(row)) for row in rows]
 
@@ -218,7 +219,12 @@ class RunStore:
     def fail_interrupted(self, reason: str) -> list[str]:
         """Mark every run still recorded as active as failed (called at startup: its worker is gone)."""
         with self._lock:
-            ids = [row["id"] for row in self._db.execute(f"SELECT id FROM runs WHERE state IN ({_ACTIVE_SQL})")]
+            ids = [
+                row["id"]
+                for row in self._db.execute(
+                    f"SELECT id FROM runs WHERE state IN ({_ACTIVE_SQL}) ORDER BY seq"
+                )
+            ]
         for run_id in ids:
             self.advance(run_id, "failed", reason, fault_reason=reason)
         return ids

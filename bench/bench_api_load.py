@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # the tests' launcher of the real service, reused here
 
-from api_testing import FINAL_STATES, run_config, serve, wait_for  # noqa: E402
+from api_testing import FINAL_STATES, run_config, serve, wait_for
 
 REQUESTS_PER_S = 200.0
 LOAD_THREADS = 4
@@ -38,7 +38,9 @@ LOAD_THREADS = 4
 
 def run_once(client: httpx.Client, duration_s: float, rate_hz: float, load: bool) -> dict[str, Any]:
     """Start a run, optionally load the service while it lasts; the run's final metrics and the load figures."""
-    config = run_config(f"bench-{uuid.uuid4().hex[:6]}", duration_s=duration_s, rate_hz=rate_hz, x0=[0.5, 0.8])
+    config = run_config(
+        f"bench-{uuid.uuid4().hex[:6]}", duration_s=duration_s, rate_hz=rate_hz, x0=[0.5, 0.8]
+    )
     created = client.post("/runs", json=config)
     created.raise_for_status()
     run_id = created.json()["id"]
@@ -65,9 +67,10 @@ def run_once(client: httpx.Client, duration_s: float, rate_hz: float, load: bool
                     deadline += period_s
 
         def stream() -> None:
-            with httpx.Client(base_url=str(client.base_url), timeout=None) as own, own.stream(
-                "GET", f"/runs/{run_id}/stream"
-            ) as response:
+            with (
+                httpx.Client(base_url=str(client.base_url), timeout=None) as own,
+                own.stream("GET", f"/runs/{run_id}/stream") as response,
+            ):
                 for line in response.iter_lines():
                     sse_events[0] += line.startswith("event:")
 
@@ -93,22 +96,32 @@ def run_once(client: httpx.Client, duration_s: float, rate_hz: float, load: bool
     for thread in threads:
         thread.join(30.0)
     metrics = client.get(f"/runs/{run_id}/metrics").json()["metrics"]
-    return {"record": record, "metrics": metrics, "latencies_s": latencies_s, "failures": failures,
-            "sse_events": sse_events[0], "wall_s": wall_s}
+    return {
+        "record": record,
+        "metrics": metrics,
+        "latencies_s": latencies_s,
+        "failures": failures,
+        "sse_events": sse_events[0],
+        "wall_s": wall_s,
+    }
 
 
 def describe(label: str, result: dict[str, Any]) -> float:
     loop = result["metrics"]["loop"]
     error = loop["period_error_us"]
-    print(f"{label:>10}: state {result['record']['state']}, cycles {loop.get('cycles')}, overruns "
-          f"{loop.get('overruns')}, period error p50 {error['p50']} µs, p99 {error['p99']} µs, max {error['max']} µs, "
-          f"compute p99 {loop['compute_time_us']['p99']} µs, realtime {json.dumps(loop.get('realtime'))}")
+    print(
+        f"{label:>10}: state {result['record']['state']}, cycles {loop.get('cycles')}, overruns "
+        f"{loop.get('overruns')}, period error p50 {error['p50']} µs, p99 {error['p99']} µs, max {error['max']} µs, "
+        f"compute p99 {loop['compute_time_us']['p99']} µs, realtime {json.dumps(loop.get('realtime'))}"
+    )
     if result["latencies_s"]:
         latencies_ms = np.asarray(result["latencies_s"]) * 1e3
-        print(f"{'':>10}  load: {latencies_ms.size} GET /runs/{{id}} in {result['wall_s']:.1f} s "
-              f"({latencies_ms.size / result['wall_s']:.0f}/s), latency p50 {np.percentile(latencies_ms, 50):.2f} ms, "
-              f"p99 {np.percentile(latencies_ms, 99):.2f} ms, non-200 {len(result['failures'])}, "
-              f"SSE events {result['sse_events']}")
+        print(
+            f"{'':>10}  load: {latencies_ms.size} GET /runs/{{id}} in {result['wall_s']:.1f} s "
+            f"({latencies_ms.size / result['wall_s']:.0f}/s), latency p50 {np.percentile(latencies_ms, 50):.2f} ms, "
+            f"p99 {np.percentile(latencies_ms, 99):.2f} ms, non-200 {len(result['failures'])}, "
+            f"SSE events {result['sse_events']}"
+        )
     return float(error["p99"])
 
 
@@ -119,15 +132,20 @@ def main() -> int:
     parser.add_argument("--pairs", type=int, default=2, help="(no load, load) pairs to run")
     args = parser.parse_args()
     p99s: dict[str, list[float]] = {"no load": [], "with load": []}
-    with tempfile.TemporaryDirectory(prefix="bench-api-") as state_dir, serve(Path(state_dir)) as service, \
-            service.client() as client:
+    with (
+        tempfile.TemporaryDirectory(prefix="bench-api-") as state_dir,
+        serve(Path(state_dir)) as service,
+        service.client() as client,
+    ):
         for _ in range(args.pairs):
             for label, load in (("no load", False), ("with load", True)):
                 p99s[label].append(describe(label, run_once(client, args.duration, args.rate, load)))
     quiet, loaded = (float(np.median(p99s[label])) for label in ("no load", "with load"))
     ratio = loaded / quiet if quiet > 0 else float("inf")
-    print(f"period error p99 (median of {args.pairs}): {quiet} µs without load, {loaded} µs with load, "
-          f"ratio {ratio:.2f} (target ≤ 1.20: {'met' if ratio <= 1.2 else 'NOT met'})")
+    print(
+        f"period error p99 (median of {args.pairs}): {quiet} µs without load, {loaded} µs with load, "
+        f"ratio {ratio:.2f} (target ≤ 1.20: {'met' if ratio <= 1.2 else 'NOT met'})"
+    )
     return 0
 
 

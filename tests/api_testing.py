@@ -92,7 +92,18 @@ def serve(state_dir: Path, token: str | None = None, host: str = "127.0.0.1") ->
         env["FASMC_API_TOKEN"] = token
     log = (state_dir / f"service-{port}.log").open("wb")
     process = subprocess.Popen(
-        [sys.executable, "-m", "fasmc_hil.cli", "serve", "--host", host, "--port", str(port), "--log-level", "warning"],
+        [
+            sys.executable,
+            "-m",
+            "fasmc_hil.cli",
+            "serve",
+            "--host",
+            host,
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
         cwd=REPO_ROOT,
         env=env,
         stdout=log,

@@ -50,7 +50,11 @@ def test_dashboard_starts_plots_and_stops_a_run(tmp_path: Path) -> None:
         try:
             wait = WebDriverWait(driver, 60, poll_frequency=0.1)
             driver.get(f"{service.base_url}/")
-            for element_id, value in (("duration", "30"), ("rate", "500"), ("channel", f"ui-{uuid.uuid4().hex[:6]}")):
+            for element_id, value in (
+                ("duration", "30"),
+                ("rate", "500"),
+                ("channel", f"ui-{uuid.uuid4().hex[:6]}"),
+            ):
                 field = driver.find_element(By.ID, element_id)
                 field.clear()
                 field.send_keys(value)
@@ -77,7 +81,9 @@ def test_dashboard_starts_plots_and_stops_a_run(tmp_path: Path) -> None:
             driver.find_element(By.ID, "stop").click()
             wait.until(lambda d: d.find_element(By.ID, "run-state").text == "stopped")
             assert not driver.find_element(By.ID, "stop").is_enabled()
-            links = {a.text: a.get_attribute("href") for a in driver.find_elements(By.CSS_SELECTOR, "#links a")}
+            links = {
+                a.text: a.get_attribute("href") for a in driver.find_elements(By.CSS_SELECTOR, "#links a")
+            }
             assert links["trace CSV"].endswith(f"/runs/{run_id}/trace")
             assert links["CAN log"].endswith(f"/runs/{run_id}/canlog")
             wait.until(
