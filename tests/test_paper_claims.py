@@ -138,3 +138,16 @@ def test_every_claim_comes_out_as_the_spec_expects(runs: Runs) -> None:
         c.claim_id: (c.verdict, c.expected, c.measured) for c in claims if not c.matches_expectation
     }
     assert not mismatched
+
+
+def test_sensitivity_runs_behave_as_spec_section_6_reports(runs: Runs) -> None:
+    # A3: θ̇_n driven by u pushes n̂ to the projection floor, the peak force past 10 kN; u7 still holds.
+    u7_driver_u = runs[pendulum_key("u7", BOUNDARY, "theta_n_driver=u")]
+    assert u7_driver_u["extras"]["min_n_hat"] == pytest.approx(0.1, abs=1e-3)
+    assert u7_driver_u["metrics"]["peak_abs_u_n"] > 1e4
+    assert u7_driver_u["metrics"]["max_abs_x1_rad"] < DELTA
+    assert _m(runs, pendulum_key("u8", BOUNDARY, "theta_n_driver=u"))["max_abs_x1_rad"] >= DELTA
+    # A4: n̂ ≡ 1 (ε_n = 1.0) lowers the switching amplitude; u8 crosses further.
+    u8_floor_one = _m(runs, pendulum_key("u8", BOUNDARY, "eps_n=1.0"))
+    assert u8_floor_one["steady_max_abs_u_n"] < 10.0
+    assert u8_floor_one["max_abs_x1_rad"] > 0.56

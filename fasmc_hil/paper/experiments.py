@@ -27,16 +27,32 @@ NOISE_LEVELS_RAD_S2: tuple[float, ...] = (0.0, 30.0, 100.0, 300.0)
 NOISE_SEED = 2024
 
 
+Override = tuple[str, float | str]
+
+
 @dataclass(frozen=True)
 class Variant:
-    """A named deviation from the paper's settings (controller parameter overrides)."""
+    """A named deviation from the paper's settings (controller parameter overrides by field name)."""
 
     label: str
-    overrides: tuple[tuple[str, float], ...]
+    overrides: tuple[Override, ...]
+    spec_reports: str = ""  # what spec §6 says this variant does, shown beside the measurement
 
 
 # C2: u4 crosses δ from (0.5, 0.8) only once n̂(0) ≥ 1.0 (spec §5).
 THETA_N0_VARIANT = Variant("theta_n0=1.0", (("theta_n0", 1.0),))
+
+# Spec §6 sensitivity runs (A3, A4) of u7 and u8 from (0.5, 0.8): reported beside the claims, not judged.
+SENSITIVITY_CONTROLLERS = ("u7", "u8")
+SENSITIVITY_VARIANTS: tuple[Variant, ...] = (
+    Variant(
+        "theta_n_driver=u",
+        (("theta_n_driver", "u"),),
+        "A3: u7 holds, n̂ driven to the floor 0.1, peak |u| 13.3 kN, steady ±58 N; u8 still crosses (0.5138)",
+    ),
+    Variant("eps_n=0.3", (("eps_n", 0.3),), "A4: the same result as ε_n = 0.1"),
+    Variant("eps_n=1.0", (("eps_n", 1.0),), "A4: u7 steady ±18 N; u8 steady ±9.8 N, crossing (0.574)"),
+)
 
 
 @dataclass(frozen=True)
@@ -44,12 +60,12 @@ class PendulumExperiment:
     """One closed-loop cart-pole run of a second-order controller (u3..u8) under the paper's conditions."""
 
     key: str
-    figure_group: str  # "s3.2", "s3.3", "s3.2 variant" or "noise"
+    figure_group: str  # "s3.2", "s3.3", "s3.2 variant", "noise" or "sensitivity"
     controller: str
     x0: tuple[float, float]
     duration_s: float = PENDULUM_DURATION_S
     dt_s: float = DT_S
-    overrides: tuple[tuple[str, float], ...] = ()
+    overrides: tuple[Override, ...] = ()
     noise_std_rad_s2: float = 0.0
     seed: int = 0
 
@@ -118,6 +134,17 @@ def paper_experiments(quick: bool = False) -> list[Experiment]:
         )
         for level in NOISE_LEVELS_RAD_S2
         if level > 0.0  # the noise-free level is the paper run itself
+    ]
+    experiments += [
+        PendulumExperiment(
+            pendulum_key(controller, (0.5, 0.8), variant.label),
+            "sensitivity",
+            controller,
+            (0.5, 0.8),
+            overrides=variant.overrides,
+        )
+        for variant in SENSITIVITY_VARIANTS
+        for controller in SENSITIVITY_CONTROLLERS
     ]
     experiments += [
         FirstOrderExperiment(first_order_key(controller, reading), controller, reading)

@@ -26,6 +26,8 @@ from fasmc_hil.paper.experiments import (
     NOISE_LEVELS_RAD_S2,
     PAPER_X0_S3_2,
     PAPER_X0_S3_3,
+    SENSITIVITY_CONTROLLERS,
+    SENSITIVITY_VARIANTS,
     THETA_N0_VARIANT,
     first_order_key,
     noise_key,
@@ -144,6 +146,22 @@ def _first_order_rows(runs: Runs) -> Iterable[list[Any]]:
         ]
 
 
+def _sensitivity_rows(runs: Runs) -> Iterable[list[Any]]:
+    for variant in SENSITIVITY_VARIANTS:
+        for controller in SENSITIVITY_CONTROLLERS:
+            key = pendulum_key(controller, BOUNDARY_X0, variant.label)
+            m, x = runs[key]["metrics"], runs[key]["extras"]
+            yield [
+                key,
+                f"{m['max_abs_x1_rad']:.5f}",
+                m["reached_delta"],
+                m["peak_abs_u_n"],
+                _range(m["steady_u_min_n"], m["steady_u_max_n"]),
+                x["min_n_hat"],
+                variant.spec_reports,
+            ]
+
+
 def _range(low: float | None, high: float | None) -> str:
     return "—" if low is None or high is None else f"{low:.3g} … {high:.3g}"
 
@@ -166,6 +184,18 @@ def report_markdown(
          "rms u (N)", "chattering (N/s)"],
         _first_order_rows(runs),
     )  # fmt: skip
+    sensitivity = _table(
+        [
+            "run",
+            "max abs x1 (rad)",
+            "reached δ",
+            "peak abs u (N)",
+            "steady u (N)",
+            "min n̂",
+            "spec §6 reports",
+        ],
+        _sensitivity_rows(runs),
+    )
     images = "\n\n".join(f"![{name}]({name})" for name in figure_names)
     return f"""# Reproduction of Leng (2024), fuzzy adaptive second-order SMC of an inverted pendulum
 
@@ -186,6 +216,12 @@ came out as the spec expects.
 Steady figures are over t ≥ the steady start; the moving average is over the trailing window (see settings).
 
 {pendulum}
+
+## Sensitivity (spec §6; measured, not judged)
+
+u7 and u8 from (0.5, 0.8) with one parameter changed; the spec's own simulation results stand beside.
+
+{sensitivity}
 
 ## First-order runs (u1, u2, u2yh; two readings of b)
 

@@ -57,21 +57,19 @@ def run_pendulum(experiment: PendulumExperiment) -> RunResult:
         seed=experiment.seed,
     )
     traj = simulate_pendulum(controller, experiment.x0, settings)
+    t, x1, x2, s, u, x_cart = traj.t, traj.x1, traj.x2, traj.s, traj.u, traj.x_cart
     metrics = TrajectoryMetrics(delta_rad=traj.delta_rad)
-    metrics.update(traj.t, traj.x1, traj.s, traj.u, traj.x_cart)
-    tail = traj.t >= traj.t[-1] - TAIL_WINDOW_S
+    metrics.update(t, x1, s, u, x_cart)
+    tail = t >= t[-1] - TAIL_WINDOW_S
     extras = {
-        "tail_max_abs_s": float(np.abs(traj.s[tail]).max()),
-        "tail_max_abs_s_dot": float(np.abs(traj.x2[tail]).max()),
+        "tail_max_abs_s": float(np.abs(s[tail]).max()),
+        "tail_max_abs_s_dot": float(np.abs(x2[tail]).max()),
         "initial_n_hat": _json_float(traj.n_hat[0]),
         "min_n_hat": _json_float(traj.summary.min_n_hat),
         "max_phi": float(np.nanmax(traj.phi)),
-        "final_v_cart_m_s": float(traj.final_state[3]),
-        "diverged": traj.summary.diverged,
+        "final_v_cart_m_s": _json_float(traj.final_state[3]),
     }
-    trace = decimate(
-        traj.t, {"x1_rad": traj.x1, "s": traj.s, "s_dot": traj.x2, "x_cart_m": traj.x_cart}, {"u": traj.u}
-    )
+    trace = decimate(t, {"x1_rad": x1, "s": s, "s_dot": x2, "x_cart_m": x_cart}, {"u": u})
     return {
         "experiment": {"kind": "pendulum", **asdict(experiment)},
         "metrics": metrics.summary(),
