@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
+import signal
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -98,7 +100,13 @@ def test_stop_mid_run_is_controlled_and_idempotent(client: TestClient) -> None:
     wait_for_state(client, run_id, {"running"})
     wait_for(lambda: client.get(f"/runs/{run_id}/metrics").json()["metrics"] or None, 30.0, "a live snapshot")
     live = client.get(f"/runs/{run_id}").json()["live"]
-    assert live is not None
+    assert live is not None and live["outcome"] == "running"
+
+    def cycles() -> int:
+        return int(client.get(f"/runs/{run_id}/metrics").json()["metrics"]["loop"]["cycles"])
+
+    seen = cycles()
+    wait_for(lambda: cycles() > seen, 10.0, "the live metrics to grow")
 
     stop = client.post(f"/runs/{run_id}/stop")
     assert stop.status_code in (200, 202)
@@ -124,6 +132,19 @@ def test_a_second_start_on_a_busy_channel_is_409_naming_the_active_run(client: T
         client.post(f"/runs/{run_id}/stop")
     for run_id in (first["id"], other_channel["id"]):
         wait_for_state(client, run_id, FINAL_STATES)
+
+
+def test_a_worker_that_dies_fails_its_run_and_keeps_its_data(client: TestClient) -> None:
+    run_id = _start(client, run_config(_channel(), duration_s=30.0, rate_hz=500.0))["id"]
+    record = wait_for_state(client, run_id, {"running"})
+    worker_pid = int(next(c for c in record["history"] if c["state"] == "starting")["reason"].split()[2])
+    wait_for(lambda: client.get(f"/runs/{run_id}/metrics").json()["metrics"], 30.0, "a live snapshot")
+    os.kill(worker_pid, signal.SIGKILL)
+    final = wait_for_state(client, run_id, FINAL_STATES, timeout_s=20.0)
+    assert final["state"] == "failed"
+    assert final["fault_reason"] == f"worker process exited with code {-signal.SIGKILL} before a result"
+    assert client.get(f"/runs/{run_id}/trace").text.count("\n") > 1
+    assert client.post(f"/runs/{run_id}/stop").status_code == 200
 
 
 BAD_BODIES = [
