@@ -116,7 +116,7 @@ class WorkerManager:
             return list(self._active)
 
     def shutdown(self, grace_s: float) -> None:
-        """Stop every active run in a controlled way and wait for the workers (terminated after `grace_s`)."""
+        """Stop every active run in a controlled way and wait for the workers (killed after `grace_s`)."""
         with self._lock:
             actives = list(self._active.values())
             readers = list(self._readers)
@@ -125,8 +125,8 @@ class WorkerManager:
             self._advance(active.run_id, "stopping", "service shutting down")
         for active in actives:
             active.process.join(grace_s)
-            if active.process.is_alive():
-                active.process.terminate()
+            if active.process.is_alive():  # SIGTERM would only ask for the stop it ignored: kill
+                active.process.kill()
         for reader in readers:
             reader.join(grace_s)
 
