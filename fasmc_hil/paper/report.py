@@ -40,6 +40,7 @@ BOUNDARY_X0 = (0.5, 0.8)
 FIGURE_DPI = 100
 FIRST_ORDER_PLOTTED = ("u1", "u2")
 U_LINEAR_RANGE_N = 100.0
+PHASE_FIGURE_X1_SPAN_S = 3.0
 
 
 def write_report(
@@ -312,7 +313,8 @@ def _phase_figure(runs: Runs, controller: str, x0s: Sequence[tuple[float, float]
         right,
         runs,
         {_x0_label(x0): pendulum_key(controller, x0) for x0 in x0s},
-        title=f"{controller}: x1(t), ±δ",
+        t_max_s=PHASE_FIGURE_X1_SPAN_S,
+        title=f"{controller}: x1(t), first {PHASE_FIGURE_X1_SPAN_S:g} s (settled after), ±δ",
     )
     return fig
 
