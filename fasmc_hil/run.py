@@ -197,7 +197,7 @@ def _emulator_thread(config: RunConfig, report: dict[str, Any]) -> Iterator[None
             try:
                 with realtime_thread(config.loop):  # the plant is real-time too: same priority and CPU as the loop
                     emulator.run(stop)
-            except Exception as exc:  # noqa: BLE001 - the loop sees stale feedback and faults; the cause is kept
+            except Exception as exc:
                 report["error"] = f"{type(exc).__name__}: {exc}"
                 log.exception("emulator thread failed")
 
@@ -236,7 +236,7 @@ def _emulator_process(config: RunConfig, recorder: RunRecorder, report: dict[str
     log_path = recorder.run_dir / "emulator.log"
     recorder.event("run", "starting the emulator process: " + " ".join(command[1:]))
     with open(log_path, "w", encoding="utf-8") as stderr:
-        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=stderr, text=True)  # noqa: S603
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=stderr, text=True)
         try:
             _wait_for_emulator(config, process)
             yield

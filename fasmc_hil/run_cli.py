@@ -15,7 +15,7 @@ import logging
 import signal
 import sys
 import threading
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -110,7 +110,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def default_run_dir(config: RunConfig) -> Path:
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
     return Path("runs") / f"{stamp}-{config.controller.name}"
 
 
@@ -199,6 +199,6 @@ def _assign(values: dict[str, Any], dotted_path: str, value: Any) -> None:
     for part in parents:
         child = node.setdefault(part, {})
         if not isinstance(child, dict):
-            raise ValueError(f"{dotted_path}: {part} is not a section")
+            raise ValueError(f"{dotted_path}: {part} is not a section")  # noqa: TRY004 - a bad option value
         node = child
     node[leaf] = value

@@ -8,11 +8,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from fasmc_hil.config import RunConfig  # noqa: E402
-from fasmc_hil.run_metrics import BIN_WIDTH_S, DurationHistogram  # noqa: E402
+from fasmc_hil.config import RunConfig
+from fasmc_hil.run_metrics import BIN_WIDTH_S, DurationHistogram
 
 
 def write_run_plots(

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from fasmc_hil.config import LoopConfig, RunConfig
+from fasmc_hil.config import RunConfig
 from fasmc_hil.controllers import PendulumController
 from fasmc_hil.estimation import StateEstimator
 from fasmc_hil.protocol.alive_counter import AliveCounterCheck, CounterStatus, next_alive_counter
@@ -120,9 +120,7 @@ class RunLoop:
         self.estimator = StateEstimator(config.encoder, config.rate_estimator)
         self.counters = LoopCounters()
         self._feedback_check = AliveCounterCheck()
-        self._feedback_id = self.codec.frame_id(EncoderFeedback)
-        self._drive_status_id = self.codec.frame_id(DriveStatus)
-        self._quick_stop_id = self.codec.frame_id(QuickStop)
+        self._inbound_ids = frozenset(self.codec.frame_id(t) for t in (EncoderFeedback, DriveStatus, QuickStop))
         self._command_counter = 0
         self._status_counter = 0
         self._reported_transitions = 0
@@ -354,8 +352,7 @@ class RunLoop:
         while (msg := recv(0.0)) is not None:
             self.counters.frames_received += 1
             log_frame(msg)
-            arbitration_id = msg.arbitration_id
-            if arbitration_id not in (self._feedback_id, self._drive_status_id, self._quick_stop_id):
+            if msg.arbitration_id not in self._inbound_ids:
                 self.counters.foreign_frames += 1
                 continue
             try:

@@ -279,9 +279,8 @@ def test_an_unarmed_attach_only_ever_sends_disabled_zero_force_frames(tmp_path: 
 
 
 def test_the_emulator_process_command_carries_every_setting_of_the_run() -> None:
-    from plant_emulator.__main__ import build_parser, settings_from_args
-
     from fasmc_hil.run import emulator_command
+    from plant_emulator.__main__ import build_parser, settings_from_args
 
     cfg = RunConfig.model_validate({
         "bus": {"interface": "socketcan", "channel": "vcan0", "bitrate": 500_000, "node_id": 3},
