@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import secrets
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response
@@ -125,7 +126,7 @@ def get_metrics(run_id: str, request: Request) -> RunMetrics:
     )
 
 
-def _run_file(record: RunRecord, relative: str, what: str) -> Any:
+def _run_file(record: RunRecord, relative: str, what: str) -> Path:
     path = record.run_dir / relative
     if not path.is_file():
         raise ProblemException(404, f"run {record.id} has no {what} (yet)", "not-recorded")
