@@ -221,7 +221,12 @@ class TrajectoryMetrics:
         self._tail_t_s, self._tail_u_n = times[keep], values[keep]
 
     def summary(self) -> dict[str, Any]:
-        """Every figure so far, JSON-ready (None where undefined, e.g. the steady window not yet reached)."""
+        """Every figure so far, JSON-ready (None where undefined, e.g. the steady window not yet reached).
+
+        ``chattering_n_per_s`` is the total variation of u per second over the steady window;
+        ``total_variation_u_n_per_s`` the same over the whole run. ``steady_*`` figures cover t ≥ t0 +
+        steady_start_s, ``steady_u_average_*`` the trailing moving average of u there.
+        """
         duration_s = 0.0 if self._t_first_s is None else self._t_last_s - self._t_first_s  # type: ignore[operator]
         steady_duration_s = (
             None if self._steady_t_first_s is None else self._t_last_s - self._steady_t_first_s  # type: ignore[operator]
