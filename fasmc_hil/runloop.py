@@ -281,10 +281,10 @@ class RunLoop:
         """
         self._live_frames_in_a_row = self._live_frames_in_a_row + 1 if fresh else 0
         drive = self._drive_status
-        if self._live_frames_in_a_row < self.config.loop.live_feedback_frames or drive is None:
-            return False
         may_enable = self.config.may_enable_drive
         if self.safety.state is NodeState.DISABLED:
+            if self._live_frames_in_a_row < self.config.loop.live_feedback_frames or drive is None:
+                return False
             if drive.state is NodeState.FAULT:
                 if may_enable:  # rising edges of FaultReset (with Enable = 0) clear a latched drive fault
                     self._sending = True

@@ -7,10 +7,13 @@ safety layer's decisions and what the run directory holds.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import threading
+import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +25,9 @@ import pytest
 from fasmc_hil.config import RunConfig
 from fasmc_hil.controllers import ControllerInternals, make_pendulum_controller
 from fasmc_hil.protocol.codec import Codec, load_database
-from fasmc_hil.protocol.frames import EncoderFeedback, ForceCommand
-from fasmc_hil.protocol.states import NodeState
+from fasmc_hil.protocol.frames import EncoderFeedback, ForceCommand, QuickStop
+from fasmc_hil.protocol.states import FaultCode, NodeState, QuickStopSource
+from fasmc_hil.realtime import realtime_thread
 from fasmc_hil.recorder import RunRecorder
 from fasmc_hil.run import RunCallbacks, execute_run
 from fasmc_hil.runloop import TRACE_COLUMNS, RunLoop
@@ -220,33 +224,60 @@ def test_malformed_frames_on_the_bus_are_counted_and_dropped(tmp_path: Path) -> 
     assert metrics["paper"]["max_abs_x1_rad"] < DELTA
 
 
-def _loop_against_emulator(
-    tmp_path: Path, cfg: RunConfig, stop_emulator_after_s: float | None = None
-) -> tuple[dict[str, Any], RunLoop, PlantEmulator]:
-    """The run loop with the real emulator in a thread, wired by hand so the test controls the emulator."""
-    emulator_stop, loop_stop = threading.Event(), threading.Event()
-    recorder = RunRecorder(tmp_path / "run", cfg, TRACE_COLUMNS)
-    with can.Bus(interface="virtual", channel=cfg.bus.channel) as loop_bus, \
-            can.Bus(interface="virtual", channel=cfg.bus.channel) as emulator_bus:
-        emulator = PlantEmulator(emulator_bus, EmulatorSettings.from_run_config(cfg))
-        thread = threading.Thread(target=emulator.run, args=(emulator_stop,))
+@contextlib.contextmanager
+def emulator_on_bus(cfg: RunConfig, stop_after_s: float | None = None) -> Iterator[PlantEmulator]:
+    """The real emulator in a thread on the run's virtual channel, controlled by the test (not by execute_run)."""
+    stop = threading.Event()
+    with can.Bus(interface="virtual", channel=cfg.bus.channel) as bus:
+        emulator = PlantEmulator(bus, EmulatorSettings.from_run_config(cfg))
+
+        def serve() -> None:
+            with realtime_thread(cfg.loop):  # as execute_run runs its emulator: same priority and CPU as the loop
+                emulator.run(stop)
+
+        thread = threading.Thread(target=serve)
         thread.start()
-        if stop_emulator_after_s is not None:
-            threading.Timer(stop_emulator_after_s, emulator_stop.set).start()
-        recorder.start()
-        loop = RunLoop(loop_bus, cfg, make_pendulum_controller("u7"), recorder, loop_stop)
+        timer = threading.Timer(stop_after_s, stop.set) if stop_after_s is not None else None
+        if timer is not None:
+            timer.start()
+        try:
+            yield emulator
+        finally:
+            stop.set()
+            thread.join()
+
+
+def run_loop(run_dir: Path, cfg: RunConfig) -> tuple[dict[str, Any], RunLoop]:
+    """One run loop with its recorder on the run's virtual channel, wired by hand."""
+    recorder = RunRecorder(run_dir, cfg, TRACE_COLUMNS)
+    recorder.start()
+    with can.Bus(interface="virtual", channel=cfg.bus.channel) as bus:
+        loop = RunLoop(bus, cfg, make_pendulum_controller("u7"), recorder, threading.Event())
         try:
             result = loop.run()
         finally:
-            emulator_stop.set()
-            thread.join()
             recorder.close(plots=False)
-    return {"outcome": result.outcome, "reason": result.reason}, loop, emulator
+    return {"outcome": result.outcome, "reason": result.reason}, loop
+
+
+def attach_config(**values: Any) -> RunConfig:
+    """Attach mode is for real buses (the config refuses it on virtual); the loop itself takes any bus, so the
+    tests give it a virtual one on which an emulator started by the test plays "the drive already on the bus"."""
+    cfg = config(emulator={"enabled": False}, bus={"interface": "socketcan", "channel": "vcan0"}, **values)
+    return cfg.model_copy(update={"bus": cfg.bus.model_copy(update={"channel": f"test-{uuid.uuid4().hex[:12]}"})})
+
+
+def logged_commands(run_dir: Path, codec: Codec) -> list[ForceCommand]:
+    with open(run_dir / "can.log") as log:
+        entries = list(cantools.logreader.Parser(log))
+    return [codec.decode(can.Message(arbitration_id=e.frame_id, data=e.data, is_extended_id=False))  # type: ignore[misc]
+            for e in entries if e.frame_id == codec.frame_id(ForceCommand)]
 
 
 def test_feedback_lost_mid_run_trips_the_stale_feedback_watchdog(tmp_path: Path) -> None:
     cfg = config(x0=(0.3, 0.5), duration_s=5.0)
-    result, loop, _ = _loop_against_emulator(tmp_path, cfg, stop_emulator_after_s=1.0)
+    with emulator_on_bus(cfg, stop_after_s=1.0):
+        result, loop = run_loop(tmp_path / "run", cfg)
     assert result["outcome"] == "faulted"
     assert loop.safety.fault.name == "STALE_FEEDBACK"
     trace = read_trace(tmp_path / "run")
@@ -256,26 +287,41 @@ def test_feedback_lost_mid_run_trips_the_stale_feedback_watchdog(tmp_path: Path)
 
 
 def test_an_unarmed_attach_only_ever_sends_disabled_zero_force_frames(tmp_path: Path) -> None:
-    # Attach mode (no emulator of our own) is for real buses; the loop itself takes any bus, so a virtual one with
-    # an emulator started by the test plays "the drive already on the bus".
-    cfg = config(x0=(0.3, 0.5), duration_s=0.5, emulator={"enabled": False},
-                 bus={"interface": "socketcan", "channel": "vcan0"})
-    cfg = cfg.model_copy(update={"bus": cfg.bus.model_copy(update={"channel": f"test-{uuid.uuid4().hex[:12]}"})})
-    result, loop, emulator = _loop_against_emulator(tmp_path, cfg)
+    cfg = attach_config(x0=(0.3, 0.5), duration_s=0.5)
+    with emulator_on_bus(cfg) as emulator:
+        result, loop = run_loop(tmp_path / "run", cfg)
     assert result["outcome"] == "completed"
     assert loop.safety.state is NodeState.READY
     codec = Codec(cfg.bus.node_id)
-    with open(tmp_path / "run" / "can.log") as log:
-        entries = list(cantools.logreader.Parser(log))
-    commands = [codec.decode(can.Message(arbitration_id=e.frame_id, data=e.data, is_extended_id=False))
-                for e in entries if e.frame_id == codec.frame_id(ForceCommand)]
+    commands = logged_commands(tmp_path / "run", codec)
     assert len(commands) > 300
     assert all(not c.enable and c.force_n == 0.0 and not c.fault_reset for c in commands)
-    first_sent = next(i for i, e in enumerate(entries) if e.frame_id == codec.frame_id(ForceCommand))
-    feedback_before = sum(e.frame_id == codec.frame_id(EncoderFeedback) for e in entries[:first_sent])
-    assert feedback_before >= cfg.loop.live_feedback_frames, "nothing sent before the feedback was live"
+    with open(tmp_path / "run" / "can.log") as log:
+        ids = [e.frame_id for e in cantools.logreader.Parser(log)]
+    first_sent = ids.index(codec.frame_id(ForceCommand))
+    assert ids[:first_sent].count(codec.frame_id(EncoderFeedback)) >= cfg.loop.live_feedback_frames, \
+        "nothing sent before the feedback was live"
     assert emulator.drive.state is not NodeState.ENABLED
     assert np.allclose(emulator.plant_state[:2], cfg.x0), "the plant stayed held: the drive was never enabled"
+
+
+def test_an_armed_attach_clears_a_latched_drive_fault_before_enabling(tmp_path: Path) -> None:
+    cfg = attach_config(x0=(0.3, 0.5), duration_s=1.0, armed=True)
+    codec = Codec(cfg.bus.node_id)
+    with emulator_on_bus(cfg) as emulator, can.Bus(interface="virtual", channel=cfg.bus.channel) as operator:
+        operator.send(codec.encode(QuickStop(QuickStopSource.OPERATOR)))
+        deadline = time.monotonic() + 5.0
+        while emulator.drive.state is not NodeState.FAULT and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert emulator.drive.fault is FaultCode.QUICK_STOP, "the drive latched the quick stop"
+        result, _ = run_loop(tmp_path / "run", cfg)
+    assert result["outcome"] == "completed", result["reason"]
+    commands = logged_commands(tmp_path / "run", codec)
+    first_enable = next(i for i, c in enumerate(commands) if c.enable)
+    assert any(c.fault_reset for c in commands[:first_enable]), "fault-reset pulses before enabling"
+    assert not any(c.fault_reset for c in commands[first_enable:])
+    assert not any(c.enable for c in commands[:first_enable])
+    assert read_trace(tmp_path / "run")["t_s"][-1] >= 1.0
 
 
 def test_the_emulator_process_command_carries_every_setting_of_the_run() -> None:
