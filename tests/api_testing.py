@@ -22,13 +22,19 @@ T = TypeVar("T")
 
 
 def run_config(channel: str, duration_s: float = 1.0, rate_hz: float = 500.0, **extra: Any) -> dict[str, Any]:
-    """A short u7 run on the embedded virtual bus; u7 at these rates holds the pendulum inside δ."""
+    """A short u7 run on the embedded virtual bus; u7 at these rates holds the pendulum inside δ.
+
+    The stale-feedback and drive watchdogs are loosened (50 periods, 0.5 s): these tests are about the service,
+    and a shared 2-core machine can stall a thread for a few periods, which would fault the run.
+    """
     return {
         "controller": {"name": "u7"},
         "x0": [0.3, 0.5],
         "duration_s": duration_s,
         "rate_hz": rate_hz,
         "bus": {"interface": "virtual", "channel": channel},
+        "safety": {"stale_feedback_periods": 50},
+        "emulator": {"drive_watchdog_timeout_s": 0.5},
         **extra,
     }
 
