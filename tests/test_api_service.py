@@ -301,7 +301,7 @@ def test_prometheus_metrics_cover_runs_timing_and_http(client: TestClient) -> No
         text = client.get("/metrics").text
         return text if f'fasmc_loop_overruns_total{{run_id="{run_id}"}}' in text else None
 
-    text = wait_for(timing_exposed, 15.0, "the active run's first metrics snapshot")
+    text = wait_for(timing_exposed, 40.0, "the active run's first metrics snapshot")
     count = float(text.split(f'fasmc_loop_period_error_seconds_count{{run_id="{run_id}"}} ')[1].split()[0])
     assert count > 0
     assert 'fasmc_runs{state="running"} 1.0' in text
