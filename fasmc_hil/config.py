@@ -103,7 +103,8 @@ class LoopConfig(_Strict):
         50, ge=1, le=99, description="SCHED_FIFO priority of the loop thread when permitted; None: do not try"
     )
     cpu_affinity: Annotated[int, Field(ge=0, le=4095)] | Literal["auto", "off"] = Field(
-        "auto", description="pin the loop thread to this CPU; auto: the last CPU the process may use"
+        "auto", description="pin the run's threads to this CPU; auto: the allowed CPU with the fewest real-time "
+        "threads of other processes"
     )
     switch_interval_s: float = Field(
         1e-4, gt=0.0, le=0.01, description="interpreter thread switch interval during the run (sys.setswitchinterval)"

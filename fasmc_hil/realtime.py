@@ -18,10 +18,13 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from fasmc_hil.config import LoopConfig
 
 log = logging.getLogger(__name__)
+
+_PF_KTHREAD = 0x00200000  # proc(5) flags: a kernel thread (irq/, migration/, ...): not another run
 
 
 @dataclass
@@ -34,12 +37,37 @@ class RealtimeGrant:
 
 
 def run_cpu(config: LoopConfig) -> int | None:
-    """The CPU the run's threads are pinned to (None: no pinning)."""
+    """The CPU the run's threads are pinned to (None: no pinning).
+
+    "auto": of the CPUs this process may use, the one with the fewest real-time threads of other processes
+    (other runs, most likely: two runs pinned to one CPU would take each other's periods), the last one on a tie.
+    Threads of this process are not counted, so every thread of a run makes the same choice.
+    """
     if config.cpu_affinity == "off":
         return None
-    if config.cpu_affinity == "auto":
-        return max(os.sched_getaffinity(0))
-    return config.cpu_affinity
+    if config.cpu_affinity != "auto":
+        return config.cpu_affinity
+    cpus = sorted(os.sched_getaffinity(0))
+    busy = _foreign_realtime_threads_per_cpu()
+    return min(reversed(cpus), key=lambda cpu: busy.get(cpu, 0))
+
+
+def _foreign_realtime_threads_per_cpu() -> dict[int, int]:
+    """User-space SCHED_FIFO/SCHED_RR threads of other processes, by the CPU they last ran on (/proc)."""
+    own = str(os.getpid())
+    counts: dict[int, int] = {}
+    for stat in Path("/proc").glob("[0-9]*/task/[0-9]*/stat"):
+        if stat.parts[2] == own:
+            continue
+        try:
+            text = stat.read_text()
+        except OSError:  # the thread ended meanwhile
+            continue
+        fields = text[text.rindex(")") + 2 :].split()  # fields[0] is field 3 of proc(5)
+        flags, cpu, policy = int(fields[6]), int(fields[36]), int(fields[38])
+        if policy in (os.SCHED_FIFO, os.SCHED_RR) and not flags & _PF_KTHREAD:
+            counts[cpu] = counts.get(cpu, 0) + 1
+    return counts
 
 
 @contextmanager
