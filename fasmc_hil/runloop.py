@@ -17,6 +17,7 @@ be enabled at all (``RunConfig.may_enable_drive``). Run time t = 0 is that first
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -150,8 +151,17 @@ class RunLoop:
             self.recorder.set_realtime(grant)
             try:
                 return self._run_timed()
+            except BaseException:
+                self._send_disabled_after_failure()
+                raise
             finally:
                 self._ended_s = time.perf_counter()
+
+    def _send_disabled_after_failure(self) -> None:
+        """Fail safe: after an exception in the loop, tell the drive to stop now rather than at its watchdog."""
+        if self._sending:
+            with contextlib.suppress(Exception):
+                self.bus.send(self.codec.encode(ForceCommand(0.0, False, False, self._command_counter)))
 
     def _warm_up(self) -> None:
         """Load the controller's compiled kernel (a first call costs milliseconds) and the codec, before timing."""

@@ -247,12 +247,12 @@ def emulator_on_bus(cfg: RunConfig, stop_after_s: float | None = None) -> Iterat
             thread.join()
 
 
-def run_loop(run_dir: Path, cfg: RunConfig) -> tuple[dict[str, Any], RunLoop]:
+def run_loop(run_dir: Path, cfg: RunConfig, controller: Any = None) -> tuple[dict[str, Any], RunLoop]:
     """One run loop with its recorder on the run's virtual channel, wired by hand."""
     recorder = RunRecorder(run_dir, cfg, TRACE_COLUMNS)
     recorder.start()
     with can.Bus(interface="virtual", channel=cfg.bus.channel) as bus:
-        loop = RunLoop(bus, cfg, make_pendulum_controller("u7"), recorder, threading.Event())
+        loop = RunLoop(bus, cfg, controller or make_pendulum_controller("u7"), recorder, threading.Event())
         try:
             result = loop.run()
         finally:
@@ -322,6 +322,45 @@ def test_an_armed_attach_clears_a_latched_drive_fault_before_enabling(tmp_path: 
     assert not any(c.fault_reset for c in commands[first_enable:])
     assert not any(c.enable for c in commands[:first_enable])
     assert read_trace(tmp_path / "run")["t_s"][-1] >= 1.0
+
+
+class FailsAfter(SignFlipped):
+    """A controller that raises after some steps (a bug in a controller, say)."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = self.steps_left = steps
+
+    def reset(self) -> None:
+        super().reset()
+        self.steps_left = self.steps
+
+    def step(self, x1_rad: float, x2_rad_s: float, dt_s: float) -> float:
+        self.steps_left -= 1
+        if self.steps_left < 0:
+            raise RuntimeError("controller bug")
+        return self.inner.step(x1_rad, x2_rad_s, dt_s)
+
+
+def test_a_failing_controller_fails_the_run_and_records_why(tmp_path: Path) -> None:
+    metrics = execute_run(config(x0=(0.3, 0.5)), tmp_path / "run", controller=FailsAfter(300))  # type: ignore[arg-type]
+    assert metrics["outcome"] == "failed"
+    assert "RuntimeError: controller bug" in metrics["reason"] and "controller bug" in metrics["error"]
+    events = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    assert any(e["kind"] == "error" and "Traceback" in e["traceback"] for e in events)
+    assert events[-1]["state"] == "failed"
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["outcome"] == "failed"
+    assert read_trace(tmp_path / "run").shape[0] == 300
+
+
+def test_after_a_loop_failure_the_drive_is_disabled_at_once_not_by_its_watchdog(tmp_path: Path) -> None:
+    cfg = config(x0=(0.3, 0.5), duration_s=5.0)
+    with emulator_on_bus(cfg) as emulator:
+        with pytest.raises(RuntimeError, match="controller bug"):
+            run_loop(tmp_path / "run", cfg, FailsAfter(200))
+        time.sleep(0.3)  # well past the drive's 50 ms watchdog
+        assert emulator.drive.state is NodeState.READY, "a disabled command arrived before the watchdog fired"
+        assert emulator.drive.fault is FaultCode.NONE
 
 
 def test_the_emulator_process_command_carries_every_setting_of_the_run() -> None:
