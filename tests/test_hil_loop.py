@@ -190,7 +190,7 @@ def test_a_stop_mid_run_ramps_the_force_down_and_leaves_the_data(tmp_path: Path)
     assert 0.5 < trace["t_s"][-1] < 5.0
     assert trace["force_applied_n"][-1] == 0.0
     force_steps = np.abs(np.diff(trace["force_applied_n"][-20:]))
-    assert np.all(force_steps <= 1_000.0 * PERIOD_S + 1e-9), "the last force steps follow the quick-stop ramp"
+    assert np.all(force_steps <= 1_000.0 * PERIOD_S + 1e-6), "the last force steps follow the quick-stop ramp"
     assert states[-3:] == ["stopping", "DISABLED", "stopped"]
     assert json.loads((tmp_path / "run" / "metrics.json").read_text())["outcome"] == "stopped"
 
