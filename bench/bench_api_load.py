@@ -2,12 +2,13 @@
 
 One script, one service (``fasmc-hil serve`` under uvicorn, a subprocess on a free 127.0.0.1 port):
   1. a 1 kHz u7 run on the embedded virtual bus with no HTTP traffic;
-  2. the same run while a load generator on loopback sends GET /runs/{id} at 200 requests/s (paced, 4 threads)
+  2. the same run while a load generator on loopback sends GET /runs/{id} at 200 requests/s (paced, 8 threads)
      and one client reads the run's SSE stream, from the loop's first cycle to the run's end, bounded in count
      (200/s × (the run's length + 5 s)) and time.
 The pair is repeated (--pairs, alternating) because the machine is shared and one-off stalls of other
 processes land in either run; the ratio compares the medians of the p99s.
-Prints each run's loop period error p50/p99/max and overruns (from the run's metrics.json), the load actually
+Prints each run's loop period error p50/p99/max and overruns (from the run's metrics.json, 1 µs bins), p99 and
+p99.9 from the run's per-cycle trace (unbinned), the load actually
 achieved (requests, rate, latency p50/p99, SSE events) and the ratio p99(load) / p99(no load); the issue's
 target is a ratio within 1.2. Run: .venv/bin/python bench/bench_api_load.py [--duration 10] [--rate 1000]
 """
@@ -15,6 +16,7 @@ target is a ratio within 1.2. Run: .venv/bin/python bench/bench_api_load.py [--d
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 import tempfile
@@ -26,6 +28,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+import pyarrow.parquet as pq
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # the tests' launcher of the real service, reused here
@@ -33,7 +36,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the tests' launcher of the real servi
 from api_testing import FINAL_STATES, run_config, serve, wait_for
 
 REQUESTS_PER_S = 200.0
-LOAD_THREADS = 4
+LOAD_THREADS = 8
 
 
 def run_once(client: httpx.Client, duration_s: float, rate_hz: float, load: bool) -> dict[str, Any]:
@@ -96,6 +99,10 @@ def run_once(client: httpx.Client, duration_s: float, rate_hz: float, load: bool
     for thread in threads:
         thread.join(30.0)
     metrics = client.get(f"/runs/{run_id}/metrics").json()["metrics"]
+    trace = pq.read_table(
+        io.BytesIO(client.get(f"/runs/{run_id}/trace", params={"format": "parquet"}).content)
+    )
+    period_error_us = trace["period_error_s"].to_numpy(zero_copy_only=False) * 1e6
     return {
         "record": record,
         "metrics": metrics,
@@ -103,6 +110,7 @@ def run_once(client: httpx.Client, duration_s: float, rate_hz: float, load: bool
         "failures": failures,
         "sse_events": sse_events[0],
         "wall_s": wall_s,
+        "period_error_us": period_error_us[np.isfinite(period_error_us)],
     }
 
 
@@ -113,6 +121,11 @@ def describe(label: str, result: dict[str, Any]) -> float:
         f"{label:>10}: state {result['record']['state']}, cycles {loop.get('cycles')}, overruns "
         f"{loop.get('overruns')}, period error p50 {error['p50']} µs, p99 {error['p99']} µs, max {error['max']} µs, "
         f"compute p99 {loop['compute_time_us']['p99']} µs, realtime {json.dumps(loop.get('realtime'))}"
+    )
+    exact = result["period_error_us"]
+    print(
+        f"{'':>10}  from the trace ({exact.size} cycles): period error p99 {np.percentile(exact, 99):.3f} µs, "
+        f"p99.9 {np.percentile(exact, 99.9):.3f} µs"
     )
     if result["latencies_s"]:
         latencies_ms = np.asarray(result["latencies_s"]) * 1e3
