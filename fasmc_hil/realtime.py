@@ -24,6 +24,7 @@ from fasmc_hil.config import LoopConfig
 
 log = logging.getLogger(__name__)
 
+_logged_warnings: set[str] = set()
 _PF_KTHREAD = 0x00200000  # proc(5) flags: a kernel thread (irq/, migration/, ...): not another run
 
 
@@ -96,7 +97,9 @@ def realtime_thread(config: LoopConfig, priority_drop: int = 0) -> Iterator[Real
         except OSError as error:
             grant.warnings.append(f"pinning to CPU {cpu} refused ({error.strerror})")
     for warning in grant.warnings:
-        log.warning(warning)
+        if warning not in _logged_warnings:  # the same refusal for each thread of a run: say it once
+            _logged_warnings.add(warning)
+            log.warning(warning)
     try:
         yield grant
     finally:
