@@ -7,7 +7,7 @@ PYTEST_FLAGS ?= -q -rs
 VCAN_OUT ?= build/vcan-vm
 export VM_KROOT ?= /opt/vcan-kernel
 
-.PHONY: venv run paper test test-host test-vcan system-deps bench clean
+.PHONY: venv run paper serve test test-host test-vcan system-deps bench clean
 
 $(VENV)/.installed: pyproject.toml
 	@test -x $(PY) || python3 -m venv $(VENV)
@@ -17,12 +17,18 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
-## The main job on the embedded default (no hardware, no root).
+## The main job on the embedded default (no hardware, no root): one whole HIL run over python-can's
+## virtual bus with the plant emulator in a thread (u7 from (0.5, 0.8), 10 s at 1 kHz, 100 N limit).
 run: venv
-	$(VENV)/bin/fasmc-hil paper --out reports/paper
+	$(VENV)/bin/fasmc-hil run --out runs/latest
 
+## The paper's experiments at dt = 1e-4 s, with a verdict per claim: reports/paper/report.md.
 paper: venv
 	$(VENV)/bin/fasmc-hil paper --out reports/paper
+
+## The HTTP service and dashboard on http://127.0.0.1:8000/.
+serve: venv
+	$(VENV)/bin/fasmc-hil serve
 
 ## Debian packages the tests need: can-utils, the vcan VM (qemu, busybox, a CAN-capable kernel), chromium.
 system-deps:
@@ -39,6 +45,9 @@ test-vcan: venv
 
 bench: venv
 	$(PY) bench/bench_simulation.py
+	$(PY) bench/bench_paper.py
+	$(PY) bench/bench_loop.py
+	$(PY) bench/bench_api_load.py
 
 clean:
 	rm -rf build reports runs
