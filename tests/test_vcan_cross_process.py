@@ -4,12 +4,15 @@ controller process (`fasmc-hil run --no-emulator --arm`) exchange frames; candum
 Run with `make test-vcan` (tools/run-vcan-tests.sh): natively where the kernel has vcan0, else inside the
 tools/vcan-vm VM. The tests skip with a reason when there is no vcan0.
 
-Low rates on purpose: Python in the VM (software-emulated CPU) runs 15-50x slower than on the host, so the loop
-runs at 100 Hz, not 1 kHz. At 100 Hz a 100 N saturated brake overshoots by a lot each period; with the drive and
-the safety layer limited to 10 N, u7 from (0.1, 0) settles to |x1| < 0.02 rad in about a second (checked with
-fasmc_hil.simulation's HIL conditions: 100 Hz, ZOH, one period of delay, 4096 counts/rev). The drive watchdog
-and the controller's stale-feedback limit are widened to 0.5 s for the same reason (scheduling jitter in the
-guest), which is still far below the time it takes the pendulum to fall.
+Low rates on purpose: Python in the VM (software-emulated CPU) runs 15-50x slower than on the host; there the
+controller's cycle alone takes 2-12 ms (measured), so the loop runs at 50 Hz, not 1 kHz. At 50 Hz a saturated
+brake overshoots by F·n·T² per period, so the drive and the safety layer are limited to 2 N (gravity at 0.1 rad
+needs about 1.1 N): u7 from (0.1, 0) then stays within about 0.02 rad of upright (fasmc_hil.simulation with HIL
+conditions: 50 Hz, ZOH, one period of delay, 4096 counts/rev, rate filter 2 periods). The drive watchdog and the
+controller's stale-feedback limit are widened to 0.5 s for the same reason (scheduling jitter of tens of ms in
+the guest), still far below the time the pendulum takes to fall. The controller renders its plots after the run,
+which takes minutes under emulation, so the tests read the final metrics.json (written before the plots) and
+then end the process.
 """
 
 from __future__ import annotations
@@ -40,12 +43,12 @@ from fasmc_hil.protocol import (
 
 CHANNEL = "vcan0"
 REPO = Path(__file__).resolve().parents[1]
-RATE_HZ = 100.0
-FORCE_LIMIT_N = 10.0
+RATE_HZ = 50.0
+FORCE_LIMIT_N = 2.0
 X0 = (0.1, 0.0)
 WATCHDOG_TIMEOUT_S = 0.5
-STALE_FEEDBACK_PERIODS = 50  # 0.5 s at 100 Hz
-START_TIMEOUT_S = 150.0  # process start in the VM: imports plus loading the numba cache take tens of seconds
+STALE_FEEDBACK_PERIODS = 25  # 0.5 s at 50 Hz
+START_TIMEOUT_S = 60.0  # process start in the VM: imports plus loading the numba cache take tens of seconds
 STATUS_PERIOD_S = 0.1
 
 
@@ -141,18 +144,26 @@ def _start_controller(processes: list, out: Path, duration_s: float) -> subproce
 def _wait_for_frame(bus: can.BusABC, arbitration_id: int, timeout_s: float, process: subprocess.Popen) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        assert process.poll() is None, f"{process.args[:3]} exited early with {process.returncode}"
+        _assert_running(process)
         msg = bus.recv(timeout=0.5)
         if msg is not None and msg.arbitration_id == arbitration_id:
             return
     pytest.fail(f"no frame {arbitration_id:#x} on {CHANNEL} within {timeout_s} s")
 
 
-def _wait_for_drive(bus: can.BusABC, codec: Codec, timeout_s: float, predicate) -> list[tuple[float, DriveStatus]]:
-    """Drive heartbeats (with their bus timestamps) until one satisfies the predicate."""
+def _assert_running(*processes: subprocess.Popen) -> None:
+    for process in processes:
+        assert process.poll() is None, f"{' '.join(map(str, process.args[:4]))} exited early with {process.returncode}"
+
+
+def _wait_for_drive(
+    bus: can.BusABC, codec: Codec, timeout_s: float, predicate, alive: tuple[subprocess.Popen, ...] = ()
+) -> list[tuple[float, DriveStatus]]:
+    """Drive heartbeats (with their bus timestamps) until one satisfies the predicate; `alive` must keep running."""
     seen = []
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        _assert_running(*alive)
         msg = bus.recv(timeout=0.5)
         if msg is not None and msg.arbitration_id == codec.frame_id(DriveStatus):
             status = codec.decode(msg)
@@ -160,6 +171,23 @@ def _wait_for_drive(bus: can.BusABC, codec: Codec, timeout_s: float, predicate) 
             if predicate(status):
                 return seen
     pytest.fail(f"the drive never reported the expected state; last: {seen[-3:]}")
+
+
+def _final_metrics(run_dir: Path, controller: subprocess.Popen, timeout_s: float) -> dict:
+    """The run's final metrics.json (its outcome set), then the controller is ended (it may still be plotting)."""
+    deadline = time.monotonic() + timeout_s
+    metrics: dict = {}
+    while time.monotonic() < deadline and metrics.get("outcome") not in ("completed", "stopped", "faulted", "failed"):
+        try:
+            metrics = json.loads((run_dir / "metrics.json").read_text())
+        except (OSError, json.JSONDecodeError):  # not yet written, or being replaced
+            pass
+        time.sleep(0.5)
+    if controller.poll() is None:
+        controller.kill()
+    controller.wait()
+    assert metrics.get("outcome") in ("completed", "stopped", "faulted", "failed"), f"no final metrics: {metrics}"
+    return metrics
 
 
 def _stop(process: subprocess.Popen, timeout_s: float = 60.0) -> int:
@@ -179,18 +207,17 @@ def test_a_short_run_converges_and_every_frame_on_the_bus_decodes_with_the_dbc(p
     codec = Codec(1)
     candump = _start_candump(processes, out_dir)
     emulator = _start_emulator(processes, out_dir)
-    controller = _start_controller(processes, out_dir, duration_s=4.0)
-    _wait_for_frame(bus, codec.frame_id(EncoderFeedback), START_TIMEOUT_S, emulator)
-    assert controller.wait(timeout=START_TIMEOUT_S + 60) == 0, (out_dir / "controller.log").read_text()[-3000:]
-    metrics = json.loads((out_dir / "run" / "metrics.json").read_text())
-    assert metrics["outcome"] == "completed"
+    controller = _start_controller(processes, out_dir, duration_s=6.0)
+    _wait_for_frame(bus, codec.frame_id(EncoderFeedback), 2 * START_TIMEOUT_S, emulator)
+    metrics = _final_metrics(out_dir / "run", controller, timeout_s=2 * START_TIMEOUT_S + 60)
+    assert metrics["outcome"] == "completed", metrics["reason"]
     assert metrics["paper"]["reached_delta"] is False
-    assert metrics["paper"]["final_abs_x1_rad"] < 0.03  # converged (one count is 0.0015 rad)
-    assert metrics["frames"]["feedback"] > 0.5 * RATE_HZ * 4.0 and metrics["frames"]["rejected"] == 0
+    assert metrics["paper"]["final_abs_x1_rad"] < 0.05  # converged to the 50 Hz limit cycle (0.1 rad at start)
+    assert metrics["frames"]["feedback"] > 0.5 * RATE_HZ * 6.0 and metrics["frames"]["rejected"] == 0
     assert _stop(emulator) == 0
     counters = json.loads((out_dir / "emulator-counters.json").read_text())
     assert counters["rejected_total"] == 0 and counters["watchdog_trips"] == 0
-    assert counters["commands_accepted"] > 0.5 * RATE_HZ * 4.0
+    assert counters["commands_accepted"] > 0.5 * RATE_HZ * 6.0
     _stop(candump)
 
     database = load_database()
@@ -210,11 +237,11 @@ def test_killing_the_controller_makes_the_emulators_watchdog_zero_the_force(proc
     candump = _start_candump(processes, out_dir)
     emulator = _start_emulator(processes, out_dir)
     controller = _start_controller(processes, out_dir, duration_s=120.0)
-    _wait_for_drive(bus, codec, 2 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED)
+    _wait_for_drive(bus, codec, 3 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED, (emulator, controller))
     time.sleep(1.0)  # the loop runs
     controller.kill()
     controller.wait()
-    faulted = _wait_for_drive(bus, codec, 10.0, lambda s: s.state is NodeState.FAULT)[-1][1]
+    faulted = _wait_for_drive(bus, codec, 10.0, lambda s: s.state is NodeState.FAULT, (emulator,))[-1][1]
     assert faulted.fault is FaultCode.WATCHDOG and faulted.applied_force_n == 0.0
     time.sleep(0.3)
 
@@ -239,14 +266,14 @@ def test_killing_the_controller_makes_the_emulators_watchdog_zero_the_force(proc
     last_command_s = max(m.timestamp for m in recorded
                          if m.arbitration_id == codec.frame_id(ForceCommand) and m.timestamp < first_fault_s)
     silence_s = first_fault_s - last_command_s  # the watchdog trips, the next heartbeat reports it
-    assert WATCHDOG_TIMEOUT_S <= silence_s <= WATCHDOG_TIMEOUT_S + STATUS_PERIOD_S + 0.3
+    assert WATCHDOG_TIMEOUT_S <= silence_s <= WATCHDOG_TIMEOUT_S + STATUS_PERIOD_S + 0.5  # + guest jitter
 
 
 def test_killing_the_emulator_makes_the_controller_fault_on_stale_feedback(processes, bus, out_dir) -> None:
     codec = Codec(1)
     emulator = _start_emulator(processes, out_dir)
     controller = _start_controller(processes, out_dir, duration_s=120.0)
-    _wait_for_drive(bus, codec, 2 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED)
+    _wait_for_drive(bus, codec, 3 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED, (emulator, controller))
     time.sleep(1.0)
 
     # malformed feedback frames are counted and rejected by the controller, which keeps running
@@ -259,9 +286,8 @@ def test_killing_the_emulator_makes_the_controller_fault_on_stale_feedback(proce
 
     emulator.kill()
     emulator.wait()
-    assert controller.wait(timeout=60) == 1, (out_dir / "controller.log").read_text()[-3000:]  # faulted
-    metrics = json.loads((out_dir / "run" / "metrics.json").read_text())
-    assert metrics["outcome"] == "faulted"
+    metrics = _final_metrics(out_dir / "run", controller, timeout_s=60)
+    assert metrics["outcome"] == "faulted", metrics["reason"]
     assert metrics["safety"]["fault"] == FaultCode.STALE_FEEDBACK.name
     assert metrics["frames"]["rejected_by_reason"][RejectReason.LENGTH.value] == 1
     assert metrics["frames"]["rejected_by_reason"][RejectReason.CRC.value] == 1
