@@ -7,7 +7,6 @@ here runs in the web server's event loop; routes call `start` and `stop` from th
 from __future__ import annotations
 
 import multiprocessing
-import queue as queue_module
 import threading
 import uuid
 from dataclasses import dataclass, field
@@ -23,7 +22,7 @@ from api.worker import STOP_MESSAGE, run_worker
 from fasmc_hil.config import RunConfig
 
 _SPAWN = multiprocessing.get_context("spawn")
-_POLL_S = 0.5
+_JOIN_S = 5.0
 
 
 def bus_key(config: RunConfig) -> str:
@@ -35,8 +34,7 @@ def bus_key(config: RunConfig) -> str:
 class _ActiveRun:
     run_id: str
     process: Any  # multiprocessing.context.SpawnProcess
-    stop_writer: Connection
-    events: Any  # multiprocessing.Queue
+    pipe: Connection  # duplex: stop request down, the worker's messages up
     decimator: Decimator
     running: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -44,7 +42,7 @@ class _ActiveRun:
     def request_stop(self) -> None:
         with self.lock:
             try:
-                self.stop_writer.send(STOP_MESSAGE)
+                self.pipe.send(STOP_MESSAGE)
             except (OSError, ValueError):  # the worker has already gone; its reader thread records why
                 pass
 
@@ -75,11 +73,10 @@ class WorkerManager:
         run_dir = (self._runs_dir / run_id).resolve()
         record = self._store.create(run_id, bus_key(config), config.model_dump(mode="json"), run_dir)
         self._publish_state(run_id, "queued", "accepted")
-        stop_reader, stop_writer = _SPAWN.Pipe(duplex=False)
-        events = _SPAWN.Queue()
+        pipe, worker_end = _SPAWN.Pipe(duplex=True)
         process = _SPAWN.Process(
             target=run_worker,
-            args=(config.model_dump_json(), str(run_dir), stop_reader, events),
+            args=(config.model_dump_json(), str(run_dir), worker_end),
             name=f"fasmc-run-{run_id[:8]}",
         )
         try:
@@ -88,8 +85,8 @@ class WorkerManager:
             self._finish(run_id, "failed", f"worker process could not start: {exc}")
             raise
         finally:
-            stop_reader.close()
-        active = _ActiveRun(run_id, process, stop_writer, events, Decimator(self._stream_max_rate_hz))
+            worker_end.close()  # the worker holds its own copy; ours closed, its death reads as end-of-file
+        active = _ActiveRun(run_id, process, pipe, Decimator(self._stream_max_rate_hz))
         with self._lock:
             self._active[run_id] = active
         self._observer.run_started(run_id, run_dir / "trace.csv")
@@ -133,21 +130,16 @@ class WorkerManager:
     # --- reader thread -------------------------------------------------------------------------------------
 
     def _follow(self, active: _ActiveRun) -> None:
-        """Relay the worker's messages until its result arrives or the process is gone."""
+        """Relay the worker's messages until its result arrives or the worker is gone (end-of-file)."""
         finished = False
         try:
             while not finished:
                 try:
-                    message = active.events.get(timeout=_POLL_S)
-                except queue_module.Empty:
-                    if active.process.is_alive():
-                        continue
-                    try:  # the process has exited: take what it managed to send
-                        message = active.events.get(timeout=_POLL_S)
-                    except queue_module.Empty:
-                        break
+                    message = active.pipe.recv()
+                except (EOFError, OSError):
+                    break
                 finished = self._handle(active, message)
-            active.process.join(_POLL_S * 10)
+            active.process.join(_JOIN_S)
             if not finished:
                 code = active.process.exitcode
                 self._finish(
@@ -156,8 +148,7 @@ class WorkerManager:
         finally:
             with self._lock:
                 self._active.pop(active.run_id, None)
-            active.stop_writer.close()
-            active.events.close()
+            active.pipe.close()
             self._observer.run_ended(active.run_id)
 
     def _handle(self, active: _ActiveRun, message: tuple) -> bool:
