@@ -52,10 +52,6 @@ class Fanout:
                 if not subscribers:
                     del self._subscribers[subscription.run_id]
 
-    def has_subscribers(self, run_id: str) -> bool:
-        with self._lock:
-            return bool(self._subscribers.get(run_id))
-
     def publish(self, run_id: str, event: dict[str, Any]) -> None:
         """Hand `event` ({"event": name, "data": {...}}) to every subscriber of `run_id`."""
         with self._lock:
