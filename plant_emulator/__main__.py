@@ -67,14 +67,31 @@ def build_parser() -> argparse.ArgumentParser:
     for option, (section, name, kind) in _OPTIONS.items():
         info = _MODELS[section].model_fields[name]
         parts = [info.description or name.replace("_", " "), f"(default {info.default})"]
-        parser.add_argument(option, dest=f"{section}.{name}", type=kind, default=None, metavar=kind.__name__.upper(),
-                            help=" ".join(parts))
-    parser.add_argument("--x0", type=float, nargs="+", metavar="V", default=None,
-                        help="initial pole angle rad and rate rad/s, optionally cart position m and velocity m/s "
-                        "(default 0.5 0.8 0 0)")
-    parser.add_argument("--no-hold", action="store_true",
-                        help="let the plant run from the start instead of holding it until the drive is enabled")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run)")
+        parser.add_argument(
+            option,
+            dest=f"{section}.{name}",
+            type=kind,
+            default=None,
+            metavar=kind.__name__.upper(),
+            help=" ".join(parts),
+        )
+    parser.add_argument(
+        "--x0",
+        type=float,
+        nargs="+",
+        metavar="V",
+        default=None,
+        help="initial pole angle rad and rate rad/s, optionally cart position m and velocity m/s "
+        "(default 0.5 0.8 0 0)",
+    )
+    parser.add_argument(
+        "--no-hold",
+        action="store_true",
+        help="let the plant run from the start instead of holding it until the drive is enabled",
+    )
+    parser.add_argument(
+        "--duration", type=float, default=None, help="stop after this many seconds (default: run)"
+    )
     parser.add_argument("--counters-json", type=Path, default=None, help="also write the exit counters here")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return parser
@@ -92,7 +109,9 @@ def settings_from_args(args: argparse.Namespace) -> EmulatorSettings:
             raise ValueError(f"--x0 takes 2 or 4 values, got {len(args.x0)}")
         values["settings"]["initial_state"] = tuple(args.x0) + (0.0, 0.0)[: 4 - len(args.x0)]
     emulator = EmulatorConfig(
-        plant=CartPoleParams(**values["plant"]), faults=FaultInjectionConfig(**values["faults"]), **values["emulator"]
+        plant=CartPoleParams(**values["plant"]),
+        faults=FaultInjectionConfig(**values["faults"]),
+        **values["emulator"],
     )
     return EmulatorSettings(
         bus=BusConfig(**values["bus"]),
@@ -105,8 +124,9 @@ def settings_from_args(args: argparse.Namespace) -> EmulatorSettings:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
+    logging.basicConfig(
+        level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr
+    )
     try:
         settings = settings_from_args(args)
     except (ValidationError, ValueError) as error:

@@ -112,11 +112,14 @@ class EmulatorCounters:
 class PlantEmulator:
     """Drive + cart-pole on ``bus`` for the drive node id of ``settings.bus``; ``run`` until ``stop`` is set."""
 
-    def __init__(self, bus: can.BusABC, settings: EmulatorSettings = EmulatorSettings()) -> None:
+    def __init__(self, bus: can.BusABC, settings: EmulatorSettings | None = None) -> None:
+        settings = settings or EmulatorSettings()
         self._bus = bus
         self.settings = settings
         self._codec = Codec(settings.bus.node_id)
-        self._limits = DriveLimits(settings.emulator.drive_force_limit_n, settings.emulator.drive_watchdog_timeout_s)
+        self._limits = DriveLimits(
+            settings.emulator.drive_force_limit_n, settings.emulator.drive_watchdog_timeout_s
+        )
         self._faults = settings.emulator.faults
         self._params = settings.emulator.plant.as_array()
         self._step_s = settings.emulator.internal_step_s
@@ -242,12 +245,19 @@ class PlantEmulator:
         self._set_drive(drive, "command")
         if drive.state is NodeState.ENABLED and self._plant_origin_s is None:
             self._plant_origin_s = now_s
-            logger.info("drive enabled: plant released from its initial state %s", self.settings.initial_state)
+            logger.info(
+                "drive enabled: plant released from its initial state %s", self.settings.initial_state
+            )
 
     def _set_drive(self, drive: Drive, reason: str) -> None:
         if drive.state is not self._drive.state:
-            logger.info("drive %s -> %s (%s, fault %s)", self._drive.state.name, drive.state.name, reason,
-                        drive.fault.name)
+            logger.info(
+                "drive %s -> %s (%s, fault %s)",
+                self._drive.state.name,
+                drive.state.name,
+                reason,
+                drive.fault.name,
+            )
         self._drive = drive
 
     # --- plant --------------------------------------------------------------------------------------------
@@ -282,8 +292,10 @@ class PlantEmulator:
             t_s = (self._steps_done + i) * self._step_s
             total_force_n = force_n + disturbance_force_n(self._faults, t_s, self._rng)
             state = integrate_held_force(state, total_force_n, self._step_s, 1, self._params)
-            if noise_std > 0.0:
-                state[1] += noise_std * self._rng.standard_normal() * self._step_s
+            if noise_std > 0.0:  # d held over the step, as fasmc_hil.simulation does
+                d = noise_std * self._rng.standard_normal()
+                state[0] += 0.5 * d * self._step_s * self._step_s
+                state[1] += d * self._step_s
         return state
 
     def _apply_end_stops(self, state: np.ndarray) -> np.ndarray:
@@ -300,7 +312,13 @@ class PlantEmulator:
         self.counters.max_abs_cart_m = max(self.counters.max_abs_cart_m, abs(float(self._state[2])))
         if plant_time_s >= self._next_drift_log_s:
             phi, _, x, x_dot = (float(v) for v in self._state)
-            logger.info("plant t = %.1f s: cart x = %+.3f m, v = %+.3f m/s; pole %+.4f rad", plant_time_s, x, x_dot, phi)
+            logger.info(
+                "plant t = %.1f s: cart x = %+.3f m, v = %+.3f m/s; pole %+.4f rad",
+                plant_time_s,
+                x,
+                x_dot,
+                phi,
+            )
             self._next_drift_log_s += self.settings.drift_log_period_s
 
     # --- frames out ---------------------------------------------------------------------------------------
@@ -309,13 +327,18 @@ class PlantEmulator:
         if self._faults.sensor_noise_rad > 0.0:
             angle_rad += self._faults.sensor_noise_rad * float(self._rng.standard_normal())
         pole = _clamp_count(pole_rad_to_counts(angle_rad, self.settings.encoder), self._pole_count_range)
-        cart = _clamp_count(cart_m_to_counts(float(self._state[2]), self.settings.encoder), self._cart_count_range)
+        cart = _clamp_count(
+            cart_m_to_counts(float(self._state[2]), self.settings.encoder), self._cart_count_range
+        )
         self._delay_line.append((now_s + self._faults.extra_latency_s, pole, cart))
         while self._delay_line and self._delay_line[0][0] <= now_s:
             _, pole, cart = self._delay_line.popleft()
             counter = self._encoder_counter
             self._encoder_counter = next_alive_counter(counter)
-            if self._faults.frame_drop_probability and self._rng.random() < self._faults.frame_drop_probability:
+            if (
+                self._faults.frame_drop_probability
+                and self._rng.random() < self._faults.frame_drop_probability
+            ):
                 self.counters.injected_drops += 1
                 continue
             if self._send(self._codec.encode(EncoderFeedback(pole, cart, counter))):

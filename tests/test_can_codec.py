@@ -29,7 +29,12 @@ from fasmc_hil.protocol import (
     load_database,
     next_alive_counter,
 )
-from fasmc_hil.protocol.scaling import cart_counts_to_m, cart_m_to_counts, pole_counts_to_rad, pole_rad_to_counts
+from fasmc_hil.protocol.scaling import (
+    cart_counts_to_m,
+    cart_m_to_counts,
+    pole_counts_to_rad,
+    pole_rad_to_counts,
+)
 
 ALL_FRAMES = [
     EncoderFeedback(pole_counts=-8_388_608, cart_counts=8_388_607, counter=15),
@@ -38,8 +43,13 @@ ALL_FRAMES = [
     ForceCommand(force_n=31.415, enable=False, fault_reset=True, counter=1),
     QuickStop(source=QuickStopSource.OPERATOR, counter=3),
     ControllerStatus(state=NodeState.FAULT_REACTION, fault=FaultCode.CONSTRAINT, counter=9),
-    DriveStatus(state=NodeState.FAULT, fault=FaultCode.WATCHDOG, applied_force_n=-99.99, rejected_frames=65_535,
-                counter=4),
+    DriveStatus(
+        state=NodeState.FAULT,
+        fault=FaultCode.WATCHDOG,
+        applied_force_n=-99.99,
+        rejected_frames=65_535,
+        counter=4,
+    ),
 ]
 
 
@@ -116,7 +126,9 @@ def test_wrong_length_unknown_id_and_non_data_frames_are_refused(codec: Codec) -
     with pytest.raises(FrameError) as error:  # same number, 29-bit id: not ours
         codec.decode(can.Message(arbitration_id=good.arbitration_id, data=good.data, is_extended_id=True))
     assert error.value.reason is RejectReason.UNKNOWN_ID
-    remote = can.Message(arbitration_id=good.arbitration_id, is_remote_frame=True, dlc=8, is_extended_id=False)
+    remote = can.Message(
+        arbitration_id=good.arbitration_id, is_remote_frame=True, dlc=8, is_extended_id=False
+    )
     with pytest.raises(FrameError) as error:
         codec.decode(remote)
     assert error.value.reason is RejectReason.NOT_DATA_FRAME
@@ -126,21 +138,30 @@ def test_out_of_range_and_unnamed_values_are_refused_even_with_a_valid_crc(codec
     from cantools.autosar.end_to_end import apply_profile2_crc
 
     message = codec.database.get_message_by_name("ForceCommand")
-    raw = message.encode({"CRC": 0, "AliveCounter": 1, "Enable": 1, "FaultReset": 0, "Force": 2_000_000.0},
-                         strict=False)
-    forged = can.Message(arbitration_id=codec.frame_id(ForceCommand),
-                         data=apply_profile2_crc(raw, codec.data_id(ForceCommand)), is_extended_id=False)
+    raw = message.encode(
+        {"CRC": 0, "AliveCounter": 1, "Enable": 1, "FaultReset": 0, "Force": 2_000_000.0}, strict=False
+    )
+    forged = can.Message(
+        arbitration_id=codec.frame_id(ForceCommand),
+        data=apply_profile2_crc(raw, codec.data_id(ForceCommand)),
+        is_extended_id=False,
+    )
     with pytest.raises(FrameError) as error:
         codec.decode(forged)
     assert error.value.reason is RejectReason.OUT_OF_RANGE and "Force" in str(error.value)
 
     status = codec.database.get_message_by_name("DriveStatus")
-    raw = status.encode({"CRC": 0, "AliveCounter": 1, "State": 4, "FaultCode": 10, "AppliedForce": 0,
-                         "RejectedFrames": 0}, strict=False)
+    raw = status.encode(
+        {"CRC": 0, "AliveCounter": 1, "State": 4, "FaultCode": 10, "AppliedForce": 0, "RejectedFrames": 0},
+        strict=False,
+    )
     bad_state = bytearray(raw)
     bad_state[1] = (bad_state[1] & 0x0F) | (9 << 4)  # State = 9: no such state
-    forged = can.Message(arbitration_id=codec.frame_id(DriveStatus),
-                         data=apply_profile2_crc(bytes(bad_state), codec.data_id(DriveStatus)), is_extended_id=False)
+    forged = can.Message(
+        arbitration_id=codec.frame_id(DriveStatus),
+        data=apply_profile2_crc(bytes(bad_state), codec.data_id(DriveStatus)),
+        is_extended_id=False,
+    )
     with pytest.raises(FrameError) as error:
         codec.decode(forged)
     assert error.value.reason is RejectReason.OUT_OF_RANGE
@@ -161,8 +182,13 @@ def test_encoding_refuses_non_finite_and_out_of_range_values(codec: Codec) -> No
 
 def test_arbitration_ids_derive_from_the_node_id() -> None:
     one, five = Codec(node_id=1), Codec(node_id=5)
-    expected_function_codes = {EncoderFeedback: 0x180, ForceCommand: 0x200, QuickStop: 0x080,
-                               ControllerStatus: 0x680, DriveStatus: 0x700}
+    expected_function_codes = {
+        EncoderFeedback: 0x180,
+        ForceCommand: 0x200,
+        QuickStop: 0x080,
+        ControllerStatus: 0x680,
+        DriveStatus: 0x700,
+    }
     for frame_type, function_code in expected_function_codes.items():
         assert one.frame_id(frame_type) == function_code | 1
         assert five.frame_id(frame_type) == function_code | 5
@@ -178,10 +204,16 @@ def test_arbitration_ids_derive_from_the_node_id() -> None:
 def test_the_dbc_has_every_frame_and_cantools_dump_shows_them() -> None:
     db = load_database()
     assert {m.name for m in db.messages} == {
-        "EncoderFeedback", "ForceCommand", "QuickStop", "ControllerStatus", "DriveStatus"}
+        "EncoderFeedback",
+        "ForceCommand",
+        "QuickStop",
+        "ControllerStatus",
+        "DriveStatus",
+    }
     assert all(m.length == 8 and not m.is_extended_frame for m in db.messages)
-    dump = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC_PATH)],
-                          capture_output=True, text=True, check=True).stdout
+    dump = subprocess.run(
+        [sys.executable, "-m", "cantools", "dump", str(DBC_PATH)], capture_output=True, text=True, check=True
+    ).stdout
     for m in db.messages:
         assert f"Name:           {m.name}" in dump
 

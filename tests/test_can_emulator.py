@@ -110,7 +110,7 @@ def test_encoder_frames_come_at_the_loop_rate_and_the_plant_is_held_until_enable
     frames = controller.listen(1.0)
     encoder = _of(frames, EncoderFeedback)
     assert 170 <= len(encoder) <= 205  # 200 Hz for 1 s
-    assert all(next_alive_counter(a.counter) == b.counter for a, b in zip(encoder, encoder[1:]))
+    assert all(next_alive_counter(a.counter) == b.counter for a, b in itertools.pairwise(encoder))
     held = pole_rad_to_counts(0.5, emulator.settings.encoder)
     assert {f.pole_counts for f in encoder} == {held} and {f.cart_counts for f in encoder} == {0}
     status = _of(frames, DriveStatus)
@@ -147,22 +147,31 @@ def test_malformed_frames_are_counted_and_dropped_and_the_loop_keeps_running(rig
     bad_crc = bytearray(good.data)
     bad_crc[4] ^= 0x10
     raw = codec.database.get_message_by_name("ForceCommand").encode(
-        {"CRC": 0, "AliveCounter": 5, "Enable": 0, "FaultReset": 0, "Force": 1e6}, strict=False)
+        {"CRC": 0, "AliveCounter": 5, "Enable": 0, "FaultReset": 0, "Force": 1e6}, strict=False
+    )
     injected = [
         can.Message(arbitration_id=command_id, data=good.data[:6], is_extended_id=False),  # length
         can.Message(arbitration_id=command_id, data=bad_crc, is_extended_id=False),  # crc
         good,
         good,  # repeated counter
-        can.Message(arbitration_id=command_id, data=apply_profile2_crc(raw, codec.data_id(ForceCommand)),
-                    is_extended_id=False),  # out of range
+        can.Message(
+            arbitration_id=command_id,
+            data=apply_profile2_crc(raw, codec.data_id(ForceCommand)),
+            is_extended_id=False,
+        ),  # out of range
         can.Message(arbitration_id=command_id, is_remote_frame=True, dlc=8, is_extended_id=False),
         can.Message(arbitration_id=0x123, data=b"\x00" * 8, is_extended_id=False),  # other traffic
     ]
     for msg in injected:
         controller.bus.send(msg)
     status = _of(controller.listen(0.4), DriveStatus)
-    assert emulator.counters.rejected == {"length": 1, "crc": 1, "repeated_counter": 1, "out_of_range": 1,
-                                          "not_data_frame": 1}
+    assert emulator.counters.rejected == {
+        "length": 1,
+        "crc": 1,
+        "repeated_counter": 1,
+        "out_of_range": 1,
+        "not_data_frame": 1,
+    }
     assert emulator.counters.frames_ignored == 1 and emulator.counters.commands_accepted == 1
     assert status[-1].rejected_frames == 5 and status[-1].state is NodeState.READY
     assert len(_of(controller.listen(0.2), EncoderFeedback)) >= 30
@@ -186,8 +195,14 @@ def test_quick_stop_latches_and_only_the_reset_sequence_re_enables(rig) -> None:
 
 @pytest.mark.parametrize(
     "rig",
-    [EmulatorSettings(rate_hz=200.0, emulator=EmulatorConfig(faults=FaultInjectionConfig(
-        frame_drop_probability=0.3, extra_latency_s=0.1, seed=7)))],
+    [
+        EmulatorSettings(
+            rate_hz=200.0,
+            emulator=EmulatorConfig(
+                faults=FaultInjectionConfig(frame_drop_probability=0.3, extra_latency_s=0.1, seed=7)
+            ),
+        )
+    ],
     indirect=True,
 )
 def test_injected_drops_show_as_counter_gaps_and_latency_delays_the_first_frame(rig) -> None:
@@ -197,14 +212,18 @@ def test_injected_drops_show_as_counter_gaps_and_latency_delays_the_first_frame(
     first_s = next(t for t, f in frames if isinstance(f, EncoderFeedback))
     status_first_s = next(t for t, f in frames if isinstance(f, DriveStatus))
     assert first_s - status_first_s >= 0.08  # status is not delayed, encoder frames are (by 0.1 s)
-    gaps = sum((b.counter - a.counter) % 16 - 1 for a, b in zip(encoder, encoder[1:]))
+    gaps = sum((b.counter - a.counter) % 16 - 1 for a, b in itertools.pairwise(encoder))
     assert gaps > 20 and emulator.counters.injected_drops >= gaps
     assert 0.2 < gaps / (gaps + len(encoder)) < 0.4
 
 
 @pytest.mark.parametrize(
     "rig",
-    [EmulatorSettings(rate_hz=200.0, emulator=EmulatorConfig(faults=FaultInjectionConfig(track_half_length_m=0.05)))],
+    [
+        EmulatorSettings(
+            rate_hz=200.0, emulator=EmulatorConfig(faults=FaultInjectionConfig(track_half_length_m=0.05))
+        )
+    ],
     indirect=True,
 )
 def test_end_stop_stops_the_cart_and_faults_the_drive(rig) -> None:
@@ -218,7 +237,9 @@ def test_end_stop_stops_the_cart_and_faults_the_drive(rig) -> None:
 
 
 def test_settings_from_a_run_config_carry_its_bus_encoder_rate_and_initial_state() -> None:
-    config = RunConfig(x0=(0.3, -0.2), rate_hz=500.0, bus={"node_id": 4}, encoder={"pole_counts_per_rev": 8192})
+    config = RunConfig(
+        x0=(0.3, -0.2), rate_hz=500.0, bus={"node_id": 4}, encoder={"pole_counts_per_rev": 8192}
+    )
     settings = EmulatorSettings.from_run_config(config)
     assert settings.initial_state == (0.3, -0.2, 0.0, 0.0) and settings.rate_hz == 500.0
     assert settings.bus.node_id == 4 and settings.encoder.pole_counts_per_rev == 8192
@@ -252,3 +273,32 @@ def test_disturbance_forces_follow_their_kind_and_start_time() -> None:
     samples = np.array([disturbance_force_n(white, 0.0, rng) for _ in range(4000)])
     assert abs(samples.mean()) < 0.3 and samples.std() == pytest.approx(4.0, rel=0.05)
     assert disturbance_force_n(FaultInjectionConfig(), 5.0, rng) == 0.0
+
+
+def _free_running(faults: FaultInjectionConfig) -> EmulatorSettings:
+    """Released from the upright equilibrium at rest, where without disturbances nothing would ever move."""
+    return EmulatorSettings(
+        rate_hz=200.0,
+        hold_until_enabled=False,
+        initial_state=(0.0, 0.0, 0.0, 0.0),
+        emulator=EmulatorConfig(faults=faults),
+    )
+
+
+@pytest.mark.parametrize(
+    "rig", [_free_running(FaultInjectionConfig(disturbance="step", disturbance_amplitude_n=5.0))], indirect=True
+)
+def test_a_step_disturbance_pushes_the_cart_without_any_command(rig) -> None:
+    emulator, controller = rig
+    controller.listen(0.3)
+    assert emulator.drive.state is NodeState.DISABLED  # no force from the drive
+    assert emulator.plant_state[3] > 0.5  # 5 N on the cart for 0.3 s: about 1.4 m/s (minus what the pole takes)
+
+
+@pytest.mark.parametrize("rig", [_free_running(FaultInjectionConfig(pole_noise_std_rad_s2=50.0))], indirect=True)
+def test_white_pole_noise_moves_the_pendulum_off_its_equilibrium(rig) -> None:
+    emulator, controller = rig
+    controller.listen(0.3)
+    phi, phi_dot, _, _ = emulator.plant_state
+    assert phi != 0.0 and phi_dot != 0.0 and math.isfinite(phi)
+    assert abs(phi_dot) < 5.0  # std of the rate after 0.3 s: 50 * sqrt(0.3 * 1e-4) ≈ 0.27 rad/s, plus gravity

@@ -58,7 +58,9 @@ def _have_vcan0() -> bool:
 
 pytestmark = [
     pytest.mark.vcan,
-    pytest.mark.skipif(not _have_vcan0(), reason=f"no SocketCAN {CHANNEL} here: run `make test-vcan` (native or VM)"),
+    pytest.mark.skipif(
+        not _have_vcan0(), reason=f"no SocketCAN {CHANNEL} here: run `make test-vcan` (native or VM)"
+    ),
     pytest.mark.timeout(420),
 ]
 
@@ -105,15 +107,15 @@ def _env() -> dict[str, str]:
 
 
 def _start(processes: list, command: list[str], out: Path, name: str) -> subprocess.Popen:
-    process = subprocess.Popen(  # noqa: S603 - our own commands
-        command, cwd=REPO, env=_env(), stdout=open(out / f"{name}.stdout", "w"), stderr=open(out / f"{name}.log", "w")
-    )
+    with open(out / f"{name}.stdout", "w") as stdout, open(out / f"{name}.log", "w") as stderr:
+        process = subprocess.Popen(command, cwd=REPO, env=_env(), stdout=stdout, stderr=stderr)
     processes.append(process)
     return process
 
 
 def _start_candump(processes: list, out: Path) -> subprocess.Popen:
-    candump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=open(out / "candump.log", "w"))  # noqa: S603,S607
+    with open(out / "candump.log", "w") as log:
+        candump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=log)
     processes.append(candump)
     time.sleep(0.5)  # candump binds its socket
     return candump
@@ -121,27 +123,63 @@ def _start_candump(processes: list, out: Path) -> subprocess.Popen:
 
 def _start_emulator(processes: list, out: Path) -> subprocess.Popen:
     command = [
-        sys.executable, "-m", "plant_emulator", "--interface", "socketcan", "--channel", CHANNEL,
-        "--rate", str(RATE_HZ), "--drive-force-limit", str(FORCE_LIMIT_N),
-        "--drive-watchdog-timeout", str(WATCHDOG_TIMEOUT_S), "--x0", *map(str, X0),
-        "--counters-json", str(out / "emulator-counters.json"),
+        sys.executable,
+        "-m",
+        "plant_emulator",
+        "--interface",
+        "socketcan",
+        "--channel",
+        CHANNEL,
+        "--rate",
+        str(RATE_HZ),
+        "--drive-force-limit",
+        str(FORCE_LIMIT_N),
+        "--drive-watchdog-timeout",
+        str(WATCHDOG_TIMEOUT_S),
+        "--x0",
+        *map(str, X0),
+        "--counters-json",
+        str(out / "emulator-counters.json"),
     ]
     return _start(processes, command, out, "emulator")
 
 
 def _start_controller(processes: list, out: Path, duration_s: float) -> subprocess.Popen:
     command = [
-        sys.executable, "-m", "fasmc_hil.cli", "run", "--interface", "socketcan", "--channel", CHANNEL,
-        "--no-emulator", "--arm", "--controller", "u7", "--x0", *map(str, X0), "--duration", str(duration_s),
-        "--rate", str(RATE_HZ), "--force-limit", str(FORCE_LIMIT_N),
-        "--set", f"safety.stale_feedback_periods={STALE_FEEDBACK_PERIODS}",
-        "--set", f"loop.feedback_timeout_s={START_TIMEOUT_S}",
-        "--out", str(out / "run"), "--json",
+        sys.executable,
+        "-m",
+        "fasmc_hil.cli",
+        "run",
+        "--interface",
+        "socketcan",
+        "--channel",
+        CHANNEL,
+        "--no-emulator",
+        "--arm",
+        "--controller",
+        "u7",
+        "--x0",
+        *map(str, X0),
+        "--duration",
+        str(duration_s),
+        "--rate",
+        str(RATE_HZ),
+        "--force-limit",
+        str(FORCE_LIMIT_N),
+        "--set",
+        f"safety.stale_feedback_periods={STALE_FEEDBACK_PERIODS}",
+        "--set",
+        f"loop.feedback_timeout_s={START_TIMEOUT_S}",
+        "--out",
+        str(out / "run"),
+        "--json",
     ]
     return _start(processes, command, out, "controller")
 
 
-def _wait_for_frame(bus: can.BusABC, arbitration_id: int, timeout_s: float, process: subprocess.Popen) -> None:
+def _wait_for_frame(
+    bus: can.BusABC, arbitration_id: int, timeout_s: float, process: subprocess.Popen
+) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         _assert_running(process)
@@ -153,7 +191,9 @@ def _wait_for_frame(bus: can.BusABC, arbitration_id: int, timeout_s: float, proc
 
 def _assert_running(*processes: subprocess.Popen) -> None:
     for process in processes:
-        assert process.poll() is None, f"{' '.join(map(str, process.args[:4]))} exited early with {process.returncode}"
+        assert process.poll() is None, (
+            f"{' '.join(map(str, process.args[:4]))} exited early with {process.returncode}"
+        )
 
 
 def _wait_for_drive(
@@ -177,7 +217,12 @@ def _final_metrics(run_dir: Path, controller: subprocess.Popen, timeout_s: float
     """The run's final metrics.json (its outcome set), then the controller is ended (it may still be plotting)."""
     deadline = time.monotonic() + timeout_s
     metrics: dict = {}
-    while time.monotonic() < deadline and metrics.get("outcome") not in ("completed", "stopped", "faulted", "failed"):
+    while time.monotonic() < deadline and metrics.get("outcome") not in (
+        "completed",
+        "stopped",
+        "faulted",
+        "failed",
+    ):
         try:
             metrics = json.loads((run_dir / "metrics.json").read_text())
         except (OSError, json.JSONDecodeError):  # not yet written, or being replaced
@@ -186,7 +231,9 @@ def _final_metrics(run_dir: Path, controller: subprocess.Popen, timeout_s: float
     if controller.poll() is None:
         controller.kill()
     controller.wait()
-    assert metrics.get("outcome") in ("completed", "stopped", "faulted", "failed"), f"no final metrics: {metrics}"
+    assert metrics.get("outcome") in ("completed", "stopped", "faulted", "failed"), (
+        f"no final metrics: {metrics}"
+    )
     return metrics
 
 
@@ -200,10 +247,12 @@ def _recorded(out: Path) -> list[can.Message]:
 
 
 def _cansend(frame: str) -> None:
-    subprocess.run(["cansend", CHANNEL, frame], check=True)  # noqa: S603,S607
+    subprocess.run(["cansend", CHANNEL, frame], check=True)
 
 
-def test_a_short_run_converges_and_every_frame_on_the_bus_decodes_with_the_dbc(processes, bus, out_dir) -> None:
+def test_a_short_run_converges_and_every_frame_on_the_bus_decodes_with_the_dbc(
+    processes, bus, out_dir
+) -> None:
     codec = Codec(1)
     candump = _start_candump(processes, out_dir)
     emulator = _start_emulator(processes, out_dir)
@@ -212,7 +261,9 @@ def test_a_short_run_converges_and_every_frame_on_the_bus_decodes_with_the_dbc(p
     metrics = _final_metrics(out_dir / "run", controller, timeout_s=2 * START_TIMEOUT_S + 60)
     assert metrics["outcome"] == "completed", metrics["reason"]
     assert metrics["paper"]["reached_delta"] is False
-    assert metrics["paper"]["final_abs_x1_rad"] < 0.05  # converged to the 50 Hz limit cycle (0.1 rad at start)
+    assert (
+        metrics["paper"]["final_abs_x1_rad"] < 0.05
+    )  # converged to the 50 Hz limit cycle (0.1 rad at start)
     assert metrics["frames"]["feedback"] > 0.5 * RATE_HZ * 6.0 and metrics["frames"]["rejected"] == 0
     assert _stop(emulator) == 0
     counters = json.loads((out_dir / "emulator-counters.json").read_text())
@@ -237,7 +288,9 @@ def test_killing_the_controller_makes_the_emulators_watchdog_zero_the_force(proc
     candump = _start_candump(processes, out_dir)
     emulator = _start_emulator(processes, out_dir)
     controller = _start_controller(processes, out_dir, duration_s=120.0)
-    _wait_for_drive(bus, codec, 3 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED, (emulator, controller))
+    _wait_for_drive(
+        bus, codec, 3 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED, (emulator, controller)
+    )
     time.sleep(1.0)  # the loop runs
     controller.kill()
     controller.wait()
@@ -249,8 +302,13 @@ def test_killing_the_controller_makes_the_emulators_watchdog_zero_the_force(proc
     good = codec.encode(ForceCommand(0.0, enable=False, counter=3)).data.hex()
     bad_crc = f"{int(good[:2], 16) ^ 0xFF:02x}" + good[2:]
     command_id = f"{codec.frame_id(ForceCommand):03X}"
-    for frame in (f"{command_id}#{good[:12]}", f"{command_id}#{bad_crc}", f"{command_id}#R",
-                  f"{command_id}#{good}", f"{command_id}#{good}"):
+    for frame in (
+        f"{command_id}#{good[:12]}",
+        f"{command_id}#{bad_crc}",
+        f"{command_id}#R",
+        f"{command_id}#{good}",
+        f"{command_id}#{good}",
+    ):
         _cansend(frame)
     _wait_for_drive(bus, codec, 5.0, lambda s: s.rejected_frames >= 4)
     assert emulator.poll() is None
@@ -261,10 +319,16 @@ def test_killing_the_controller_makes_the_emulators_watchdog_zero_the_force(proc
     assert counters["rejected"] == {"length": 1, "crc": 1, "not_data_frame": 1, "repeated_counter": 1}
 
     recorded = _recorded(out_dir)  # kernel timestamps of the frames as candump saw them
-    first_fault_s = min(m.timestamp for m in recorded if m.arbitration_id == codec.frame_id(DriveStatus)
-                        and codec.decode(m).state is NodeState.FAULT)
-    last_command_s = max(m.timestamp for m in recorded
-                         if m.arbitration_id == codec.frame_id(ForceCommand) and m.timestamp < first_fault_s)
+    first_fault_s = min(
+        m.timestamp
+        for m in recorded
+        if m.arbitration_id == codec.frame_id(DriveStatus) and codec.decode(m).state is NodeState.FAULT
+    )
+    last_command_s = max(
+        m.timestamp
+        for m in recorded
+        if m.arbitration_id == codec.frame_id(ForceCommand) and m.timestamp < first_fault_s
+    )
     silence_s = first_fault_s - last_command_s  # the watchdog trips, the next heartbeat reports it
     assert WATCHDOG_TIMEOUT_S <= silence_s <= WATCHDOG_TIMEOUT_S + STATUS_PERIOD_S + 0.5  # + guest jitter
 
@@ -273,7 +337,9 @@ def test_killing_the_emulator_makes_the_controller_fault_on_stale_feedback(proce
     codec = Codec(1)
     emulator = _start_emulator(processes, out_dir)
     controller = _start_controller(processes, out_dir, duration_s=120.0)
-    _wait_for_drive(bus, codec, 3 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED, (emulator, controller))
+    _wait_for_drive(
+        bus, codec, 3 * START_TIMEOUT_S, lambda s: s.state is NodeState.ENABLED, (emulator, controller)
+    )
     time.sleep(1.0)
 
     # malformed feedback frames are counted and rejected by the controller, which keeps running

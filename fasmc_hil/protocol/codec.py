@@ -24,7 +24,14 @@ import cantools
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 from cantools.database.can import Message as DbcMessage
 
-from fasmc_hil.protocol.frames import ControllerStatus, DriveStatus, EncoderFeedback, ForceCommand, Frame, QuickStop
+from fasmc_hil.protocol.frames import (
+    ControllerStatus,
+    DriveStatus,
+    EncoderFeedback,
+    ForceCommand,
+    Frame,
+    QuickStop,
+)
 from fasmc_hil.protocol.states import FaultCode, NodeState, QuickStopSource
 
 DBC_PATH = Path(__file__).with_name("fasmc_hil.dbc")
@@ -64,7 +71,11 @@ class _Layout:
 _LAYOUTS: dict[type, _Layout] = {
     EncoderFeedback: _Layout(
         "EncoderFeedback",
-        {"pole_counts": ("PoleCounts", int), "cart_counts": ("CartCounts", int), "counter": ("AliveCounter", int)},
+        {
+            "pole_counts": ("PoleCounts", int),
+            "cart_counts": ("CartCounts", int),
+            "counter": ("AliveCounter", int),
+        },
     ),
     ForceCommand: _Layout(
         "ForceCommand",
@@ -75,7 +86,9 @@ _LAYOUTS: dict[type, _Layout] = {
             "counter": ("AliveCounter", int),
         },
     ),
-    QuickStop: _Layout("QuickStop", {"source": ("Source", QuickStopSource), "counter": ("AliveCounter", int)}),
+    QuickStop: _Layout(
+        "QuickStop", {"source": ("Source", QuickStopSource), "counter": ("AliveCounter", int)}
+    ),
     ControllerStatus: _Layout(
         "ControllerStatus",
         {"state": ("State", NodeState), "fault": ("FaultCode", FaultCode), "counter": ("AliveCounter", int)},
@@ -113,7 +126,9 @@ class Codec:
         for frame_type, layout in _LAYOUTS.items():
             message = self.database.get_message_by_name(layout.message_name)
             if message.frame_id & NODE_ID_MASK != dbc_node_id:
-                raise ValueError(f"{layout.message_name}: DBC id {message.frame_id:#x} is not for node {dbc_node_id}")
+                raise ValueError(
+                    f"{layout.message_name}: DBC id {message.frame_id:#x} is not for node {dbc_node_id}"
+                )
             frame_id = (message.frame_id & FUNCTION_CODE_MASK) | node_id
             self._messages[frame_type] = message
             self._ids[frame_type] = frame_id
@@ -161,14 +176,18 @@ class Codec:
         """The frame a message carries, or FrameError naming what is wrong with it."""
         frame_type = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
         if frame_type is None:
-            raise FrameError(RejectReason.UNKNOWN_ID, f"id {msg.arbitration_id:#x} is not a frame of node {self.node_id}")
+            raise FrameError(
+                RejectReason.UNKNOWN_ID, f"id {msg.arbitration_id:#x} is not a frame of node {self.node_id}"
+            )
         name = frame_type.__name__
         if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
             raise FrameError(RejectReason.NOT_DATA_FRAME, f"{name}: remote, error or FD frame")
         message = self._messages[frame_type]
         data = bytes(msg.data)
         if len(data) != message.length or msg.dlc != message.length:
-            raise FrameError(RejectReason.LENGTH, f"{name}: {len(data)} bytes (dlc {msg.dlc}), expected {message.length}")
+            raise FrameError(
+                RejectReason.LENGTH, f"{name}: {len(data)} bytes (dlc {msg.dlc}), expected {message.length}"
+            )
         if not check_profile2_crc(data, self.data_id(frame_type)):
             raise FrameError(RejectReason.CRC, f"{name}: E2E CRC mismatch")
         decoded = message.decode(data, decode_choices=False, scaling=True)
@@ -185,16 +204,21 @@ def _check_range(message: DbcMessage, signal_name: str, value: float, frame_name
         raise FrameError(RejectReason.NON_FINITE, f"{frame_name}.{signal_name} = {value}")
     if not signal.minimum <= value <= signal.maximum:
         raise FrameError(
-            RejectReason.OUT_OF_RANGE, f"{frame_name}.{signal_name} = {value} outside [{signal.minimum}, {signal.maximum}]"
+            RejectReason.OUT_OF_RANGE,
+            f"{frame_name}.{signal_name} = {value} outside [{signal.minimum}, {signal.maximum}]",
         )
 
 
-def _field_value(message: DbcMessage, signal_name: str, python_type: type, value: float, frame_name: str) -> Any:
+def _field_value(
+    message: DbcMessage, signal_name: str, python_type: type, value: float, frame_name: str
+) -> Any:
     """Check one decoded signal against its DBC range and convert it to the dataclass field's type."""
     _check_range(message, signal_name, value, frame_name)
     if issubclass(python_type, IntEnum):
         try:
             return python_type(int(value))
         except ValueError as error:
-            raise FrameError(RejectReason.OUT_OF_RANGE, f"{frame_name}.{signal_name} = {value} names no value") from error
+            raise FrameError(
+                RejectReason.OUT_OF_RANGE, f"{frame_name}.{signal_name} = {value} names no value"
+            ) from error
     return python_type(value)
