@@ -188,7 +188,7 @@ class PlantEmulator:
         except can.CanError as error:
             self.counters.receive_errors += 1
             logger.warning("receive failed: %s", error)
-            time.sleep(timeout_s)
+            time.sleep(max(timeout_s, self._period_s))  # a failing bus must not turn the loop into a spin
             return None
 
     def _send(self, msg: can.Message) -> bool:

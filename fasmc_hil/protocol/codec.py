@@ -139,10 +139,6 @@ class Codec:
         """Arbitration id of a frame type for this node id."""
         return self._ids[frame_type]
 
-    def frame_type(self, arbitration_id: int) -> type | None:
-        """The frame type an arbitration id carries, None when it is not one of ours."""
-        return self._by_id.get(arbitration_id)
-
     def data_id(self, frame_type: type) -> int:
         """The frame's AUTOSAR E2E data id (DBC attribute E2EDataId)."""
         return int(self._messages[frame_type].dbc.attributes["E2EDataId"].value)
@@ -151,10 +147,6 @@ class Codec:
         """(minimum, maximum) of a field's signal in the DBC, physical units."""
         signal = self._messages[frame_type].get_signal_by_name(_LAYOUTS[frame_type].signals[field_name][0])
         return float(signal.minimum), float(signal.maximum)
-
-    def can_filters(self, *frame_types: type) -> list[dict[str, Any]]:
-        """python-can receive filters that pass exactly these frame types (classic 11-bit ids)."""
-        return [{"can_id": self._ids[t], "can_mask": 0x7FF, "extended": False} for t in frame_types]
 
     # --- encode -----------------------------------------------------------------------------------------------
     def encode(self, frame: Frame) -> can.Message:
