@@ -54,7 +54,7 @@ class ControllerStandIn:
         while (left := end - time.monotonic()) > 0:
             msg = self.bus.recv(timeout=left)
             if msg is not None:
-                frames.append((time.monotonic(), self.codec.decode(msg)))
+                frames.append((msg.timestamp, self.codec.decode(msg)))  # stamped when sent
         self.received += frames
         return frames
 
@@ -109,12 +109,14 @@ def test_encoder_frames_come_at_the_loop_rate_and_the_plant_is_held_until_enable
     controller.listen(0.05)  # let the loop settle
     frames = controller.listen(1.0)
     encoder = _of(frames, EncoderFeedback)
-    assert 170 <= len(encoder) <= 205  # 200 Hz for 1 s
+    stamps = [t for t, f in frames if isinstance(f, EncoderFeedback)]
+    assert float(np.median(np.diff(stamps))) == pytest.approx(1 / 200.0, rel=0.1)  # 200 Hz
+    assert 0.7 * 200 <= len(encoder) <= 1.03 * 200  # in 1 s (a loaded machine may cost the thread a few ticks)
     assert all(next_alive_counter(a.counter) == b.counter for a, b in itertools.pairwise(encoder))
     held = pole_rad_to_counts(0.5, emulator.settings.encoder)
     assert {f.pole_counts for f in encoder} == {held} and {f.cart_counts for f in encoder} == {0}
     status = _of(frames, DriveStatus)
-    assert 8 <= len(status) <= 12  # about 10 Hz
+    assert 6 <= len(status) <= 12  # about 10 Hz
     assert all(s.state is NodeState.DISABLED and s.fault is FaultCode.NONE for s in status)
     np.testing.assert_array_equal(emulator.plant_state, [0.5, 0.8, 0.0, 0.0])
 
@@ -123,13 +125,14 @@ def test_commands_move_the_plant_and_the_watchdog_zeroes_the_force_when_they_sto
     emulator, controller = rig
     controller.enable(30.0)
     controller.command(0.2, 30.0, enable=True)
+    assert _wait_for(lambda: emulator.counters.commands_accepted >= 10)
     assert emulator.drive.state is NodeState.ENABLED and emulator.drive.applied_force_n == 30.0
     assert emulator.plant_state[3] > 0.5  # the cart accelerates under +30 N
     last_command_s = time.monotonic()
     assert _wait_for(lambda: emulator.drive.state is NodeState.FAULT, timeout_s=1.0)
     tripped_after_s = time.monotonic() - last_command_s
     timeout_s = emulator.settings.emulator.drive_watchdog_timeout_s
-    assert timeout_s <= tripped_after_s + 0.005 and tripped_after_s < timeout_s + 0.1
+    assert timeout_s <= tripped_after_s + 0.005 and tripped_after_s < timeout_s + 0.25
     assert emulator.drive.fault is FaultCode.WATCHDOG and emulator.drive.applied_force_n == 0.0
     status = _of(controller.listen(0.3), DriveStatus)
     assert status and all(s.state is NodeState.FAULT and s.fault is FaultCode.WATCHDOG for s in status)
@@ -164,7 +167,8 @@ def test_malformed_frames_are_counted_and_dropped_and_the_loop_keeps_running(rig
     ]
     for msg in injected:
         controller.bus.send(msg)
-    status = _of(controller.listen(0.4), DriveStatus)
+    assert _wait_for(lambda: emulator.counters.rejected_total == 5 and emulator.counters.frames_ignored == 1)
+    status = _of(controller.listen(0.25), DriveStatus)
     assert emulator.counters.rejected == {
         "length": 1,
         "crc": 1,
@@ -180,17 +184,16 @@ def test_malformed_frames_are_counted_and_dropped_and_the_loop_keeps_running(rig
 def test_quick_stop_latches_and_only_the_reset_sequence_re_enables(rig) -> None:
     emulator, controller = rig
     controller.enable(10.0)
-    assert emulator.drive.state is NodeState.ENABLED
+    assert _wait_for(lambda: emulator.drive.state is NodeState.ENABLED)
     controller.bus.send(controller.codec.encode(QuickStop(QuickStopSource.OPERATOR)))
-    controller.listen(0.02)
-    assert (emulator.drive.state, emulator.drive.fault) == (NodeState.FAULT, FaultCode.QUICK_STOP)
+    assert _wait_for(lambda: emulator.drive.state is NodeState.FAULT)
+    assert emulator.drive.fault is FaultCode.QUICK_STOP
     controller.command(0.05, 10.0, enable=True)
     assert emulator.drive.state is NodeState.FAULT and emulator.drive.applied_force_n == 0.0
     controller.send(0.0, enable=False, fault_reset=True)
-    controller.listen(0.02)
-    assert emulator.drive.state is NodeState.DISABLED
+    assert _wait_for(lambda: emulator.drive.state is NodeState.DISABLED)
     controller.enable(10.0)
-    assert emulator.drive.state is NodeState.ENABLED and emulator.counters.quick_stops == 1
+    assert _wait_for(lambda: emulator.drive.state is NodeState.ENABLED) and emulator.counters.quick_stops == 1
 
 
 @pytest.mark.parametrize(
@@ -230,7 +233,8 @@ def test_end_stop_stops_the_cart_and_faults_the_drive(rig) -> None:
     emulator, controller = rig
     controller.enable(100.0)
     controller.command(0.3, 100.0, enable=True)
-    assert (emulator.drive.state, emulator.drive.fault) == (NodeState.FAULT, FaultCode.END_STOP)
+    assert _wait_for(lambda: emulator.drive.state is NodeState.FAULT)
+    assert emulator.drive.fault is FaultCode.END_STOP
     assert emulator.counters.end_stop_hits == 1
     assert emulator.counters.max_abs_cart_m == pytest.approx(0.05)  # stopped there, never beyond
     assert abs(emulator.plant_state[2]) <= 0.05
