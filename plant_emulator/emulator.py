@@ -160,6 +160,12 @@ class PlantEmulator:
             self._plant_origin_s = start_s
         next_tick_s = start_s
         next_status_s = start_s
+        logger.info(
+            "emulator serving drive node %d at %g Hz (%s)",
+            self.settings.bus.node_id,
+            self.settings.rate_hz,
+            "plant held until the drive is enabled" if self._plant_origin_s is None else "plant running",
+        )
         while not stop.is_set():
             msg = self._receive(max(0.0, next_tick_s - time.monotonic()))
             now_s = time.monotonic()

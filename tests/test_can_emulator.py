@@ -4,11 +4,17 @@ controller stand-in on the other end of the bus (frames built with the project's
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 import numpy as np
@@ -111,7 +117,9 @@ def test_encoder_frames_come_at_the_loop_rate_and_the_plant_is_held_until_enable
     encoder = _of(frames, EncoderFeedback)
     stamps = [t for t, f in frames if isinstance(f, EncoderFeedback)]
     assert float(np.median(np.diff(stamps))) == pytest.approx(1 / 200.0, rel=0.1)  # 200 Hz
-    assert 0.7 * 200 <= len(encoder) <= 1.03 * 200  # in 1 s (a loaded machine may cost the thread a few ticks)
+    assert (
+        0.7 * 200 <= len(encoder) <= 1.03 * 200
+    )  # in 1 s (a loaded machine may cost the thread a few ticks)
     assert all(next_alive_counter(a.counter) == b.counter for a, b in itertools.pairwise(encoder))
     held = pole_rad_to_counts(0.5, emulator.settings.encoder)
     assert {f.pole_counts for f in encoder} == {held} and {f.cart_counts for f in encoder} == {0}
@@ -290,19 +298,64 @@ def _free_running(faults: FaultInjectionConfig) -> EmulatorSettings:
 
 
 @pytest.mark.parametrize(
-    "rig", [_free_running(FaultInjectionConfig(disturbance="step", disturbance_amplitude_n=5.0))], indirect=True
+    "rig",
+    [_free_running(FaultInjectionConfig(disturbance="step", disturbance_amplitude_n=5.0))],
+    indirect=True,
 )
 def test_a_step_disturbance_pushes_the_cart_without_any_command(rig) -> None:
     emulator, controller = rig
     controller.listen(0.3)
     assert emulator.drive.state is NodeState.DISABLED  # no force from the drive
-    assert emulator.plant_state[3] > 0.5  # 5 N on the cart for 0.3 s: about 1.4 m/s (minus what the pole takes)
+    assert (
+        emulator.plant_state[3] > 0.5
+    )  # 5 N on the cart for 0.3 s: about 1.4 m/s (minus what the pole takes)
 
 
-@pytest.mark.parametrize("rig", [_free_running(FaultInjectionConfig(pole_noise_std_rad_s2=50.0))], indirect=True)
+@pytest.mark.parametrize(
+    "rig", [_free_running(FaultInjectionConfig(pole_noise_std_rad_s2=50.0))], indirect=True
+)
 def test_white_pole_noise_moves_the_pendulum_off_its_equilibrium(rig) -> None:
     emulator, controller = rig
     controller.listen(0.3)
     phi, phi_dot, _, _ = emulator.plant_state
     assert phi != 0.0 and phi_dot != 0.0 and math.isfinite(phi)
     assert abs(phi_dot) < 5.0  # std of the rate after 0.3 s: 50 * sqrt(0.3 * 1e-4) ≈ 0.27 rad/s, plus gravity
+
+
+def _emulator_process(*options: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    command = [
+        sys.executable,
+        "-m",
+        "plant_emulator",
+        "--interface",
+        "virtual",
+        "--channel",
+        "cli-test",
+        *options,
+    ]
+    return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_the_emulator_process_stops_cleanly_on_sigterm_and_prints_its_counters() -> None:
+    process = _emulator_process("--rate", "100", "--log-level", "INFO")
+    started = time.monotonic()
+    while time.monotonic() - started < 30 and "emulator serving" not in (line := process.stderr.readline()):
+        assert line or process.poll() is None, "the emulator process exited early"
+    time.sleep(1.0)  # it runs
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=10)
+    assert process.returncode == 0, stderr
+    counters = json.loads(stdout.strip().splitlines()[-1])
+    assert counters["encoder_frames_sent"] >= 50 and counters["status_frames_sent"] >= 5
+    assert counters["rejected_total"] == 0 and "emulator stopped" in stderr
+
+
+def test_the_emulator_process_refuses_bad_options_naming_the_field() -> None:
+    for options, field_name in (
+        (["--drive-force-limit", "-1"], "drive_force_limit_n"),
+        (["--x0", "0.1", "0.2", "0"], "--x0"),
+    ):
+        process = _emulator_process(*options)
+        _, stderr = process.communicate(timeout=30)
+        assert process.returncode == 2 and field_name in stderr, stderr
