@@ -174,19 +174,13 @@ class PlantEmulator:
                 self._handle(msg, now_s)
             if now_s >= next_tick_s:
                 self._tick(now_s)
-                next_tick_s = self._next_deadline(next_tick_s, self._period_s, now_s)
+                next_tick_s, skipped = next_deadline(next_tick_s, self._period_s, now_s)
+                self.counters.skipped_ticks += skipped
             if now_s >= next_status_s:
                 self._publish_status()
-                next_status_s = self._next_deadline(next_status_s, self.settings.status_period_s, now_s)
+                next_status_s, _ = next_deadline(next_status_s, self.settings.status_period_s, now_s)
         logger.info("emulator stopped: %s", self.counters.as_dict())
         return self.counters
-
-    def _next_deadline(self, deadline_s: float, period_s: float, now_s: float) -> float:
-        deadline_s += period_s
-        if deadline_s <= now_s:  # a whole period behind: skip rather than burst
-            self.counters.skipped_ticks += 1
-            deadline_s = now_s + period_s
-        return deadline_s
 
     def _receive(self, timeout_s: float) -> can.Message | None:
         try:
@@ -362,6 +356,15 @@ class PlantEmulator:
         self._status_counter = next_alive_counter(self._status_counter)
         if self._send(self._codec.encode(status)):
             self.counters.status_frames_sent += 1
+
+
+def next_deadline(deadline_s: float, period_s: float, now_s: float) -> tuple[float, bool]:
+    """The next absolute deadline, and whether a whole period was missed (then the grid restarts from now
+    rather than bursting through the missed deadlines)."""
+    deadline_s += period_s
+    if deadline_s <= now_s:
+        return now_s + period_s, True
+    return deadline_s, False
 
 
 def _clamp_count(counts: int, count_range: tuple[float, float]) -> int:
