@@ -43,6 +43,9 @@ from plant_emulator.faults import disturbance_force_n, end_stop_impact, has_dist
 logger = logging.getLogger("plant_emulator")
 
 REPEATED_COUNTER = "repeated_counter"  # rejection key beside the codec's RejectReason values
+REJECTION_KEYS = tuple(r.value for r in RejectReason if r is not RejectReason.UNKNOWN_ID) + (
+    REPEATED_COUNTER,
+)
 
 
 class EmulatorSettings(BaseModel):
@@ -84,7 +87,8 @@ class EmulatorCounters:
     commands_lost: int = 0  # alive-counter gaps in the command stream
     quick_stops: int = 0
     frames_ignored: int = 0  # other traffic on the bus
-    rejected: dict[str, int] = field(default_factory=dict)  # malformed frames by reason
+    # malformed frames by reason; every key exists from the start, so copying from another thread is safe
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECTION_KEYS, 0))
     injected_drops: int = 0
     saturated_commands: int = 0
     watchdog_trips: int = 0
@@ -101,7 +105,7 @@ class EmulatorCounters:
         return sum(self.rejected.values())
 
     def count_rejected(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.rejected[reason] += 1
 
     def as_dict(self) -> dict[str, object]:
         snapshot = dataclasses.asdict(self)

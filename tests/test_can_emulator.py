@@ -178,6 +178,7 @@ def test_malformed_frames_are_counted_and_dropped_and_the_loop_keeps_running(rig
     assert _wait_for(lambda: emulator.counters.rejected_total == 5 and emulator.counters.frames_ignored == 1)
     status = _of(controller.listen(0.25), DriveStatus)
     assert emulator.counters.rejected == {
+        "non_finite": 0,
         "length": 1,
         "crc": 1,
         "repeated_counter": 1,

@@ -316,7 +316,8 @@ def test_killing_the_controller_makes_the_emulators_watchdog_zero_the_force(proc
     _stop(candump)
     counters = json.loads((out_dir / "emulator-counters.json").read_text())
     assert counters["watchdog_trips"] == 1
-    assert counters["rejected"] == {"length": 1, "crc": 1, "not_data_frame": 1, "repeated_counter": 1}
+    rejected = {reason: n for reason, n in counters["rejected"].items() if n}
+    assert rejected == {"length": 1, "crc": 1, "not_data_frame": 1, "repeated_counter": 1}
 
     recorded = _recorded(out_dir)  # kernel timestamps of the frames as candump saw them
     first_fault_s = min(
