@@ -31,7 +31,7 @@ from fasmc_hil.protocol.states import NodeState
 from fasmc_hil.realtime import realtime_thread
 from fasmc_hil.recorder import RunCallbacks, RunRecorder
 from fasmc_hil.runloop import TRACE_COLUMNS, RunLoop
-from plant_emulator.__main__ import _OPTIONS as EMULATOR_OPTIONS
+from plant_emulator.__main__ import command_line_args
 from plant_emulator.emulator import EmulatorSettings, PlantEmulator
 
 __all__ = ["RunCallbacks", "execute_run"]
@@ -214,20 +214,7 @@ def _emulator_thread(config: RunConfig, report: dict[str, Any]) -> Iterator[None
 def emulator_command(config: RunConfig) -> list[str]:
     """``python -m plant_emulator ...`` with every setting of this run's emulator spelled out."""
     settings = EmulatorSettings.from_run_config(config)
-    sections = {
-        "bus": settings.bus,
-        "encoder": settings.encoder,
-        "plant": settings.emulator.plant,
-        "emulator": settings.emulator,
-        "faults": settings.emulator.faults,
-        "settings": settings,
-    }
-    command = [sys.executable, "-m", "plant_emulator"]
-    for option, (section, name, _) in EMULATOR_OPTIONS.items():
-        value = getattr(sections[section], name)
-        if value is not None:
-            command += [option, str(value)]
-    return [*command, "--x0", *(str(v) for v in settings.initial_state)]
+    return [sys.executable, "-m", "plant_emulator", *command_line_args(settings)]
 
 
 @contextlib.contextmanager

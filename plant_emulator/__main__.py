@@ -97,6 +97,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def command_line_args(settings: EmulatorSettings) -> list[str]:
+    """The command line that makes ``settings_from_args`` rebuild ``settings``: every option spelled out.
+
+    Built from the same option table as the parser, so the two cannot drift apart. Fields without an option
+    (emulator.enabled, max_catch_up_s, drift_log_period_s) are not carried: the process keeps their defaults.
+    """
+    sections = {
+        "bus": settings.bus,
+        "encoder": settings.encoder,
+        "plant": settings.emulator.plant,
+        "emulator": settings.emulator,
+        "faults": settings.emulator.faults,
+        "settings": settings,
+    }
+    args: list[str] = []
+    for option, (section, name, _) in _OPTIONS.items():
+        value = getattr(sections[section], name)
+        if value is not None:
+            args += [option, str(value)]
+    args += ["--x0", *(str(v) for v in settings.initial_state)]
+    return args if settings.hold_until_enabled else [*args, "--no-hold"]
+
+
 def settings_from_args(args: argparse.Namespace) -> EmulatorSettings:
     """Validated settings; pydantic's ValidationError names the field of a bad value."""
     values: dict[str, dict[str, Any]] = {section: {} for section in _MODELS}

@@ -22,7 +22,7 @@ import cantools
 import numpy as np
 import pytest
 
-from fasmc_hil.config import RunConfig
+from fasmc_hil.config import BusConfig, EmulatorConfig, EncoderConfig, FaultInjectionConfig, RunConfig
 from fasmc_hil.controllers import ControllerInternals, make_pendulum_controller
 from fasmc_hil.protocol.codec import Codec, load_database
 from fasmc_hil.protocol.frames import EncoderFeedback, ForceCommand, QuickStop
@@ -31,6 +31,7 @@ from fasmc_hil.realtime import realtime_thread
 from fasmc_hil.recorder import RunRecorder
 from fasmc_hil.run import RunCallbacks, execute_run
 from fasmc_hil.runloop import TRACE_COLUMNS, RunLoop
+from plant_emulator.dynamics import CartPoleParams
 from plant_emulator.emulator import EmulatorSettings, PlantEmulator
 
 DELTA = 0.51
@@ -378,3 +379,40 @@ def test_the_emulator_process_command_carries_every_setting_of_the_run() -> None
     command = emulator_command(cfg)
     assert command[1:3] == ["-m", "plant_emulator"]
     assert settings_from_args(build_parser().parse_args(command[3:])) == EmulatorSettings.from_run_config(cfg)
+
+
+def test_the_emulator_command_line_rebuilds_settings_with_every_option_changed() -> None:
+    from plant_emulator.__main__ import build_parser, command_line_args, settings_from_args
+
+    plant = CartPoleParams(cart_mass_kg=1.5, pole_mass_kg=0.2, pole_half_length_m=0.4, gravity_m_s2=9.7,
+                           cart_friction_n_s_m=0.3, pivot_friction_n_m_s=0.01)
+    faults = FaultInjectionConfig(sensor_noise_rad=1e-3, disturbance="step", disturbance_amplitude_n=2.5,
+                                  disturbance_frequency_hz=3.0, disturbance_start_s=0.5, pole_noise_std_rad_s2=0.1,
+                                  frame_drop_probability=0.01, extra_latency_s=1e-3, track_half_length_m=2.0, seed=7)
+    settings = EmulatorSettings(
+        bus=BusConfig(interface="socketcan", channel="vcan1", bitrate=250_000, node_id=4),
+        encoder=EncoderConfig(pole_counts_per_rev=2048, cart_counts_per_m=5_000),
+        emulator=EmulatorConfig(plant=plant, faults=faults, internal_step_s=5e-5, drive_force_limit_n=40.0,
+                                drive_watchdog_timeout_s=0.2),
+        rate_hz=250.0,
+        status_period_s=0.2,
+        initial_state=(0.1, -0.2, 0.3, -0.4),
+        hold_until_enabled=False,
+    )
+    changed, default = by_option(command_line_args(settings)), by_option(command_line_args(EmulatorSettings()))
+    settable = {o for a in build_parser()._actions for o in a.option_strings if o.startswith("--")}
+    assert set(changed) == settable - {"--help", "--duration", "--counters-json", "--log-level"}
+    assert all(changed[option] != default.get(option) for option in changed), "the test leaves an option at default"
+    assert settings_from_args(build_parser().parse_args(command_line_args(settings))) == settings
+
+
+def by_option(args: list[str]) -> dict[str, list[str]]:
+    """``["--a", "1", "--b", "2", "3"]`` as ``{"--a": ["1"], "--b": ["2", "3"]}``."""
+    grouped: dict[str, list[str]] = {}
+    for arg in args:
+        if arg.startswith("--"):
+            option = arg
+            grouped[option] = []
+        else:
+            grouped[option].append(arg)
+    return grouped
