@@ -134,6 +134,11 @@ class RunConfig(_Strict):
     safety: SafetyConfig = SafetyConfig()
     emulator: EmulatorConfig = EmulatorConfig()
     loop: LoopConfig = LoopConfig()
+    record_plots: bool = Field(
+        True,
+        description="write plots/*.png at the end of the run (seconds here, minutes in the slow vcan VM); "
+        "false: the run ends as soon as metrics.json is final",
+    )
     armed: bool = Field(
         False,
         description="attach mode only: allow enabling a real drive. Runs with our own emulator are always "

@@ -15,7 +15,8 @@ Layout of a run directory::
     can.log        every frame the controller received or sent, candump -L format (python-can CanutilsLogWriter)
     can.blf        the same frames as Vector BLF (python-can BLFWriter; complete only after a clean end)
     metrics.json   the run's metrics (rewritten ~1 Hz while running, final at the end)
-    plots/*.png    pendulum angle with the δ band, force, phase portrait, cart, loop timing (at the end)
+    plots/*.png    pendulum angle with the δ band, force, phase portrait, cart, loop timing (at the end; none when
+                   the run's record_plots is false)
 """
 
 from __future__ import annotations
@@ -170,7 +171,6 @@ class RunRecorder:
         self._thread: threading.Thread | None = None
         self.writer_error: BaseException | None = None
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "plots").mkdir(exist_ok=True)
         (self.run_dir / "config.json").write_text(config.model_dump_json(indent=2) + "\n")
         self._events_file = open(self.run_dir / "events.jsonl", "w", encoding="utf-8")  # noqa: SIM115
         self._trace_file = open(self.run_dir / "trace.csv", "w", encoding="utf-8")  # noqa: SIM115

@@ -80,7 +80,9 @@ def execute_run(
     if recorder.writer_error is not None and outcome != "failed":
         outcome, reason = "failed", f"recorder failed: {recorder.writer_error!r}"
     recorder.event("run", reason, state=outcome)
-    final = recorder.close(lambda: run_metrics(config, recorder, loop, outcome, reason, emulator, error))
+    final = recorder.close(
+        lambda: run_metrics(config, recorder, loop, outcome, reason, emulator, error), plots=config.record_plots
+    )
     assert final is not None
     return final
 

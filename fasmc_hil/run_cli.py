@@ -50,6 +50,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="settings",
                         help="any RunConfig field by dotted path, value as JSON, e.g. "
                         "emulator.faults.sensor_noise_rad=0.001 or safety.fault_reaction='\"quick_stop_ramp\"'")
+    parser.add_argument("--no-plots", action="store_true",
+                        help="skip plots/*.png at the end (record_plots=false): the run ends once metrics.json is final")
     parser.add_argument("--out", type=Path, help="run directory (default runs/<UTC time>-<controller>)")
     parser.add_argument("--json", action="store_true", help="print the final metrics as JSON instead of a table")
 
@@ -71,6 +73,7 @@ def build_config(args: argparse.Namespace) -> RunConfig:
         "bus.node_id": args.node_id,
         "emulator.enabled": False if args.no_emulator else None,
         "armed": True if args.arm else None,
+        "record_plots": False if args.no_plots else None,
     }
     for override in args.override:
         name, value = _split_assignment(override, "--override")

@@ -74,11 +74,15 @@ def test_a_run_prints_the_metrics_table_and_exits_0(tmp_path: Path, capsys: pyte
 
 
 def test_a_tripped_run_exits_1_and_shows_the_fault(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
     code = cli_main(["run", "--force-limit", "30", "--duration", "1", "--channel", f"cli-{uuid.uuid4().hex[:8]}",
-                     "--out", str(tmp_path / "run")])
+                     "--no-plots", "--out", str(out)])
     table = capsys.readouterr().out
     assert code == 1
     assert "faulted" in table and "CONSTRAINT" in table
+    assert json.loads((out / "config.json").read_text())["record_plots"] is False
+    assert json.loads((out / "metrics.json").read_text())["outcome"] == "faulted"
+    assert not (out / "plots").exists(), "--no-plots writes no plots"
 
 
 def test_sigint_makes_a_controlled_stop_and_exits_3(tmp_path: Path) -> None:

@@ -10,9 +10,9 @@ brake overshoots by F·n·T² per period, so the drive and the safety layer are 
 needs about 1.1 N): u7 from (0.1, 0) then stays within about 0.02 rad of upright (fasmc_hil.simulation with HIL
 conditions: 50 Hz, ZOH, one period of delay, 4096 counts/rev, rate filter 2 periods). The drive watchdog and the
 controller's stale-feedback limit are widened to 0.5 s for the same reason (scheduling jitter of tens of ms in
-the guest), still far below the time the pendulum takes to fall. The controller renders its plots after the run,
-which takes minutes under emulation, so the tests read the final metrics.json (written before the plots) and
-then end the process.
+the guest), still far below the time the pendulum takes to fall. Plots after the run would take minutes under
+emulation, so the controller runs with --no-plots and the tests wait for it to exit and check its exit status
+(0 completed, 1 faulted: fasmc_hil/run_cli.py) beside its final metrics.json.
 """
 
 from __future__ import annotations
@@ -170,6 +170,7 @@ def _start_controller(processes: list, out: Path, duration_s: float) -> subproce
         f"safety.stale_feedback_periods={STALE_FEEDBACK_PERIODS}",
         "--set",
         f"loop.feedback_timeout_s={START_TIMEOUT_S}",
+        "--no-plots",
         "--out",
         str(out / "run"),
         "--json",
@@ -213,28 +214,15 @@ def _wait_for_drive(
     pytest.fail(f"the drive never reported the expected state; last: {seen[-3:]}")
 
 
-def _final_metrics(run_dir: Path, controller: subprocess.Popen, timeout_s: float) -> dict:
-    """The run's final metrics.json (its outcome set), then the controller is ended (it may still be plotting)."""
-    deadline = time.monotonic() + timeout_s
-    metrics: dict = {}
-    while time.monotonic() < deadline and metrics.get("outcome") not in (
-        "completed",
-        "stopped",
-        "faulted",
-        "failed",
-    ):
-        try:
-            metrics = json.loads((run_dir / "metrics.json").read_text())
-        except (OSError, json.JSONDecodeError):  # not yet written, or being replaced
-            pass
-        time.sleep(0.5)
-    if controller.poll() is None:
-        controller.kill()
-    controller.wait()
-    assert metrics.get("outcome") in ("completed", "stopped", "faulted", "failed"), (
-        f"no final metrics: {metrics}"
-    )
-    return metrics
+def _finished_run(run_dir: Path, controller: subprocess.Popen, timeout_s: float) -> tuple[int, dict]:
+    """The controller's exit status once it has ended by itself, and its run's final metrics.json."""
+    try:
+        returncode = controller.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the controller did not exit within {timeout_s} s (see its log in {run_dir.parent})")
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert (run_dir / "config.json").exists() and not (run_dir / "plots").exists(), "--no-plots: no plots"
+    return returncode, metrics
 
 
 def _stop(process: subprocess.Popen, timeout_s: float = 60.0) -> int:
@@ -258,8 +246,9 @@ def test_a_short_run_converges_and_every_frame_on_the_bus_decodes_with_the_dbc(
     emulator = _start_emulator(processes, out_dir)
     controller = _start_controller(processes, out_dir, duration_s=6.0)
     _wait_for_frame(bus, codec.frame_id(EncoderFeedback), 2 * START_TIMEOUT_S, emulator)
-    metrics = _final_metrics(out_dir / "run", controller, timeout_s=2 * START_TIMEOUT_S + 60)
+    returncode, metrics = _finished_run(out_dir / "run", controller, timeout_s=2 * START_TIMEOUT_S + 60)
     assert metrics["outcome"] == "completed", metrics["reason"]
+    assert returncode == 0  # fasmc-hil run: 0 completed
     assert metrics["paper"]["reached_delta"] is False
     assert (
         metrics["paper"]["final_abs_x1_rad"] < 0.05
@@ -353,8 +342,9 @@ def test_killing_the_emulator_makes_the_controller_fault_on_stale_feedback(proce
 
     emulator.kill()
     emulator.wait()
-    metrics = _final_metrics(out_dir / "run", controller, timeout_s=60)
+    returncode, metrics = _finished_run(out_dir / "run", controller, timeout_s=60)
     assert metrics["outcome"] == "faulted", metrics["reason"]
+    assert returncode == 1  # fasmc-hil run: 1 faulted
     assert metrics["safety"]["fault"] == FaultCode.STALE_FEEDBACK.name
     assert metrics["frames"]["rejected_by_reason"][RejectReason.LENGTH.value] == 1
     assert metrics["frames"]["rejected_by_reason"][RejectReason.CRC.value] == 1
