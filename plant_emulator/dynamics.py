@@ -46,6 +46,9 @@ class CartPoleParams(BaseModel):
         )
 
 
+DEFAULT_PARAMS = CartPoleParams()  # spec A13; frozen, so one shared instance is a safe default argument
+
+
 @njit(cache=True)
 def accelerations(phi, phi_dot, x_dot, force, p):  # type: ignore[no-untyped-def]
     """(phi_ddot, x_ddot) from the Euler-Lagrange equations of spec §1.1, with optional viscous friction.
@@ -55,7 +58,7 @@ def accelerations(phi, phi_dot, x_dot, force, p):  # type: ignore[no-untyped-def
     """
     mc = p[P_CART_MASS]
     m = p[P_POLE_MASS]
-    l = p[P_HALF_LENGTH]  # noqa: E741 - the spec's symbol
+    l = p[P_HALF_LENGTH]  # the spec's symbol
     g = p[P_GRAVITY]
     total_mass = mc + m
     sin_phi = np.sin(phi)
@@ -107,7 +110,7 @@ def angle_drift(x1, x2, p):  # type: ignore[no-untyped-def]
     """m(x) of spec §1.2 (frictionless): the part of phi_ddot that does not depend on the force."""
     total_mass = p[P_CART_MASS] + p[P_POLE_MASS]
     m = p[P_POLE_MASS]
-    l = p[P_HALF_LENGTH]  # noqa: E741
+    l = p[P_HALF_LENGTH]
     cos1 = np.cos(x1)
     sin1 = np.sin(x1)
     denom = l * (4.0 / 3.0 - m * cos1 * cos1 / total_mass)
@@ -140,7 +143,7 @@ def _force(force: float | np.ndarray, state: np.ndarray) -> float | np.ndarray:
 
 
 def derivatives(
-    state: np.ndarray, force: float | np.ndarray, params: CartPoleParams = CartPoleParams()
+    state: np.ndarray, force: float | np.ndarray, params: CartPoleParams = DEFAULT_PARAMS
 ) -> np.ndarray:
     """d/dt [phi, phi_dot, x, x_dot] for one state (4,) or a batch (N, 4) with a force per row."""
     state = np.asarray(state, dtype=np.float64)
@@ -150,7 +153,7 @@ def derivatives(
 
 
 def rk4_step(
-    state: np.ndarray, force: float | np.ndarray, dt_s: float, params: CartPoleParams = CartPoleParams()
+    state: np.ndarray, force: float | np.ndarray, dt_s: float, params: CartPoleParams = DEFAULT_PARAMS
 ) -> np.ndarray:
     """One RK4 step of dt_s with the force held, for one state (4,) or a batch (N, 4)."""
     state = np.asarray(state, dtype=np.float64)
@@ -159,7 +162,7 @@ def rk4_step(
     return np.stack([np.asarray(c, dtype=np.float64) for c in new], axis=-1)
 
 
-def total_energy_j(state: np.ndarray, params: CartPoleParams = CartPoleParams()) -> np.ndarray:
+def total_energy_j(state: np.ndarray, params: CartPoleParams = DEFAULT_PARAMS) -> np.ndarray:
     """Kinetic plus potential energy (J) of the frictionless system; conserved when F = 0."""
     phi, phi_dot, _, x_dot = _columns(state)
     mc, m, l, g = params.cart_mass_kg, params.pole_mass_kg, params.pole_half_length_m, params.gravity_m_s2
@@ -171,14 +174,14 @@ def total_energy_j(state: np.ndarray, params: CartPoleParams = CartPoleParams())
     return kinetic + m * g * l * np.cos(phi)
 
 
-def horizontal_momentum_kg_m_s(state: np.ndarray, params: CartPoleParams = CartPoleParams()) -> np.ndarray:
+def horizontal_momentum_kg_m_s(state: np.ndarray, params: CartPoleParams = DEFAULT_PARAMS) -> np.ndarray:
     """Total horizontal momentum of cart and pole; conserved when F = 0 and there is no friction."""
     phi, phi_dot, _, x_dot = _columns(state)
     m = params.pole_mass_kg
     return (params.cart_mass_kg + m) * x_dot - m * params.pole_half_length_m * phi_dot * np.cos(phi)
 
 
-def linearised_upright(params: CartPoleParams = CartPoleParams()) -> tuple[np.ndarray, np.ndarray]:
+def linearised_upright(params: CartPoleParams = DEFAULT_PARAMS) -> tuple[np.ndarray, np.ndarray]:
     """Analytic (A, B) of the frictionless model linearised at the upright, x' = A x + B F."""
     mc, m, l, g = params.cart_mass_kg, params.pole_mass_kg, params.pole_half_length_m, params.gravity_m_s2
     total = mc + m
