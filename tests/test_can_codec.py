@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 import subprocess
 import sys
 
@@ -29,6 +30,7 @@ from fasmc_hil.protocol import (
     load_database,
     next_alive_counter,
 )
+from fasmc_hil.protocol.e2e import Profile2
 from fasmc_hil.protocol.scaling import (
     cart_counts_to_m,
     cart_m_to_counts,
@@ -90,16 +92,123 @@ def test_force_range_covers_the_largest_configurable_limit(codec: Codec) -> None
     assert codec.decode(codec.encode(ForceCommand(-largest, enable=True))).force_n == pytest.approx(-largest)
 
 
-def test_e2e_crc_is_cantools_profile2_with_the_frames_data_id(codec: Codec) -> None:
-    from cantools.autosar.end_to_end import compute_profile2_crc
+FIELD_SIGNALS = {  # the frames' fields and their DBC signals, as docs/can-protocol.md's table
+    EncoderFeedback: {"pole_counts": "PoleCounts", "cart_counts": "CartCounts", "counter": "AliveCounter"},
+    ForceCommand: {"force_n": "Force", "enable": "Enable", "fault_reset": "FaultReset", "counter": "AliveCounter"},
+    QuickStop: {"source": "Source", "counter": "AliveCounter"},
+    ControllerStatus: {"state": "State", "fault": "FaultCode", "counter": "AliveCounter"},
+    DriveStatus: {
+        "state": "State",
+        "fault": "FaultCode",
+        "applied_force_n": "AppliedForce",
+        "rejected_frames": "RejectedFrames",
+        "counter": "AliveCounter",
+    },
+}
+RANDOM_SAMPLES_PER_TYPE = 1500
 
-    data_ids = set()
-    for frame in ALL_FRAMES:
-        msg = codec.encode(frame)
-        data_id = codec.data_id(type(frame))
-        data_ids.add(data_id)
-        assert msg.data[0] == compute_profile2_crc(bytes(msg.data), data_id)
-    assert len(data_ids) == 5  # one per frame type: a frame under another frame's id fails its CRC
+
+def random_frame(frame_type: type, rng: random.Random):
+    """A valid frame of a type with every field drawn uniformly from its DBC range."""
+    counter = rng.randrange(16)
+    if frame_type is EncoderFeedback:
+        return EncoderFeedback(rng.randint(-(2**23), 2**23 - 1), rng.randint(-(2**23), 2**23 - 1), counter)
+    if frame_type is ForceCommand:
+        return ForceCommand(rng.uniform(-10_000, 10_000), rng.random() < 0.5, rng.random() < 0.5, counter)
+    if frame_type is QuickStop:
+        return QuickStop(rng.choice(list(QuickStopSource)), counter)
+    state, fault = rng.choice(list(NodeState)), rng.choice(list(FaultCode))
+    if frame_type is ControllerStatus:
+        return ControllerStatus(state, fault, counter)
+    return DriveStatus(state, fault, rng.uniform(-10_000, 10_000), rng.randrange(65_536), counter)
+
+
+@pytest.mark.parametrize("frame_type", list(FIELD_SIGNALS), ids=lambda t: t.__name__)
+def test_encoding_is_bit_identical_to_plain_cantools_with_its_profile2_crc(codec: Codec, frame_type) -> None:
+    from cantools.autosar.end_to_end import apply_profile2_crc
+
+    message = codec.database.get_message_by_name(frame_type.__name__)
+    rng = random.Random(frame_type.__name__)
+    for _ in range(RANDOM_SAMPLES_PER_TYPE):
+        frame = random_frame(frame_type, rng)
+        values = {signal: getattr(frame, name) for name, signal in FIELD_SIGNALS[frame_type].items()}
+        expected = apply_profile2_crc(message.encode({"CRC": 0, **values}), codec.data_id(frame_type))
+        assert codec.encode(frame).data == expected, frame
+
+
+@pytest.mark.parametrize("frame_type", list(FIELD_SIGNALS), ids=lambda t: t.__name__)
+def test_decoding_random_payloads_agrees_with_plain_cantools(codec: Codec, frame_type) -> None:
+    """Valid frames with a random byte overwritten or not, and a CRC from cantools or a random one: the CRC
+    verdict is cantools' check_profile2_crc, accepted frames carry the values cantools decodes, and a frame is
+    refused as out of range exactly when cantools decodes a signal outside its DBC range."""
+    from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+
+    message = codec.database.get_message_by_name(frame_type.__name__)
+    data_id = codec.data_id(frame_type)
+    rng = random.Random(frame_type.__name__)
+    outcomes: set[str] = set()
+    for _ in range(RANDOM_SAMPLES_PER_TYPE):
+        frame = random_frame(frame_type, rng)
+        values = {signal: getattr(frame, name) for name, signal in FIELD_SIGNALS[frame_type].items()}
+        payload = bytearray(message.encode({"CRC": rng.randrange(256), **values}))
+        if rng.random() < 0.5:
+            payload[rng.randrange(1, 8)] = rng.randrange(256)
+        if rng.random() < 0.5:
+            payload = apply_profile2_crc(payload, data_id)
+        payload = bytes(payload)
+        msg = can.Message(arbitration_id=codec.frame_id(frame_type), data=payload, is_extended_id=False)
+        if not check_profile2_crc(payload, data_id):
+            with pytest.raises(FrameError) as error:
+                codec.decode(msg)
+            assert error.value.reason is RejectReason.CRC
+            outcomes.add("crc")
+            continue
+        signals = message.decode(payload, decode_choices=False)
+        in_range = all(
+            message.get_signal_by_name(name).minimum <= signals[name] <= message.get_signal_by_name(name).maximum
+            for name in FIELD_SIGNALS[frame_type].values()
+        )
+        if not in_range:
+            with pytest.raises(FrameError) as error:
+                codec.decode(msg)
+            assert error.value.reason is RejectReason.OUT_OF_RANGE
+            outcomes.add("out_of_range")
+            continue
+        frame = codec.decode(msg)
+        assert {name: getattr(frame, name) for name in FIELD_SIGNALS[frame_type]} == {
+            name: signals[signal] for name, signal in FIELD_SIGNALS[frame_type].items()
+        }
+        outcomes.add("accepted")
+    assert {"crc", "accepted"} <= outcomes
+    # every signal of EncoderFeedback spans its whole bit field, so only that frame cannot be out of range
+    assert ("out_of_range" in outcomes) == (frame_type is not EncoderFeedback)
+
+
+def test_e2e_profile2_is_bit_identical_to_cantools_for_every_data_id_and_random_payloads() -> None:
+    from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+
+    rng = random.Random(2)
+    for data_id in range(256):
+        protection = Profile2(data_id)
+        for _ in range(40):
+            payload = rng.randbytes(8)
+            expected = apply_profile2_crc(payload, data_id)
+            assert protection.protect(bytearray(payload)) == expected
+            assert protection.check(expected) and check_profile2_crc(expected, data_id)
+            assert protection.check(payload) == check_profile2_crc(payload, data_id)
+    with pytest.raises(ValueError, match="data_id"):
+        Profile2(256)
+
+
+def test_each_frame_type_has_its_own_data_id(codec: Codec) -> None:
+    data_ids = {codec.data_id(frame_type) for frame_type in FIELD_SIGNALS}
+    assert len(data_ids) == 5  # a frame placed under another frame's id fails its CRC
+    forced = codec.encode(ALL_FRAMES[2])
+    for other in (EncoderFeedback, QuickStop, ControllerStatus, DriveStatus):
+        msg = can.Message(arbitration_id=codec.frame_id(other), data=forced.data, is_extended_id=False)
+        with pytest.raises(FrameError) as error:
+            codec.decode(msg)
+        assert error.value.reason is RejectReason.CRC
 
 
 @pytest.mark.parametrize("frame", ALL_FRAMES[::2], ids=lambda f: type(f).__name__)
