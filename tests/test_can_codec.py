@@ -94,7 +94,12 @@ def test_force_range_covers_the_largest_configurable_limit(codec: Codec) -> None
 
 FIELD_SIGNALS = {  # the frames' fields and their DBC signals, as docs/can-protocol.md's table
     EncoderFeedback: {"pole_counts": "PoleCounts", "cart_counts": "CartCounts", "counter": "AliveCounter"},
-    ForceCommand: {"force_n": "Force", "enable": "Enable", "fault_reset": "FaultReset", "counter": "AliveCounter"},
+    ForceCommand: {
+        "force_n": "Force",
+        "enable": "Enable",
+        "fault_reset": "FaultReset",
+        "counter": "AliveCounter",
+    },
     QuickStop: {"source": "Source", "counter": "AliveCounter"},
     ControllerStatus: {"state": "State", "fault": "FaultCode", "counter": "AliveCounter"},
     DriveStatus: {
@@ -165,7 +170,9 @@ def test_decoding_random_payloads_agrees_with_plain_cantools(codec: Codec, frame
             continue
         signals = message.decode(payload, decode_choices=False)
         in_range = all(
-            message.get_signal_by_name(name).minimum <= signals[name] <= message.get_signal_by_name(name).maximum
+            message.get_signal_by_name(name).minimum
+            <= signals[name]
+            <= message.get_signal_by_name(name).maximum
             for name in FIELD_SIGNALS[frame_type].values()
         )
         if not in_range:

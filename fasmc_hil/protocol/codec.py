@@ -140,7 +140,9 @@ class _SignalSpec:
             return self.python_type(value)
         member = self.members.get(value)
         if member is None:
-            raise FrameError(RejectReason.OUT_OF_RANGE, f"{frame_name}.{self.signal_name} = {value} names no value")
+            raise FrameError(
+                RejectReason.OUT_OF_RANGE, f"{frame_name}.{self.signal_name} = {value} names no value"
+            )
         return member
 
 

@@ -1,6 +1,6 @@
 """The frames of fasmc_hil.dbc as plain immutable values (what the codec encodes and decodes).
 
-``counter`` is the 4-bit AUTOSAR E2E alive counter the sender increments per frame (see e2e.py).
+``counter`` is the 4-bit AUTOSAR E2E alive counter the sender increments per frame (alive_counter.py).
 """
 
 from __future__ import annotations
