@@ -89,7 +89,7 @@ class WorkerManager:
         active = _ActiveRun(run_id, process, pipe, Decimator(self._stream_max_rate_hz))
         with self._lock:
             self._active[run_id] = active
-        self._observer.run_started(run_id, run_dir / "trace.csv")
+        self._observer.run_started(run_id)
         self._advance(run_id, "starting", f"worker process {process.pid} started")
         reader = threading.Thread(
             target=self._follow, args=(active,), name=f"reader-{run_id[:8]}", daemon=True

@@ -256,6 +256,10 @@ class RunRecorder:
             "paper": self.trajectory.summary(),
             "period_error_us": self.period_error.summary_us(),
             "compute_time_us": self.compute_time.summary_us(),
+            "timing_buckets": {
+                "period_error": self.period_error.cumulative_buckets(),
+                "compute_time": self.compute_time.cumulative_buckets(),
+            },
             "trace_rows": self.trace.rows,
             "trace_rows_dropped": self.trace.dropped_rows,
             "can_log_frames_dropped": self.frames_dropped,

@@ -111,6 +111,7 @@ def run_metrics(
             "rate_hz": config.rate_hz,
             "period_error_us": figures["period_error_us"],
             "compute_time_us": figures["compute_time_us"],
+            "timing_buckets": figures["timing_buckets"],
             "realtime": figures["realtime"],
         },
         "trace": {"rows": figures["trace_rows"], "rows_dropped": figures["trace_rows_dropped"]},
