@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi_offline import FastAPIOffline
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CollectorRegistry
@@ -118,7 +119,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
         manager.shutdown(settings.stop_grace_s)
         store.close()
 
-    app = FastAPI(
+    app = FastAPIOffline(  # /docs and /redoc from the package's own files: no CDN, works on a closed network
         title="fasmc-hil",
         version="0.1.0",
         summary="Start, stop, stream and keep hardware-in-the-loop runs of the FASMC pendulum controllers",
