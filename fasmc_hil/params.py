@@ -43,6 +43,9 @@ class SecondOrderParams(BaseModel):
     theta_n_driver: ThetaNDriver = Field(
         "v", description="signal driving θ̇_n: 'v' (paper Eq. 16/26) or 'u' (A3)"
     )
+    barrier_exponent_q: float | None = Field(
+        None, gt=0.0, le=100.0, description="None: q = (2a + τ)/r1 of φ (A1); else this q (2a/r1 = 2: A1 run)"
+    )
 
     @model_validator(mode="after")
     def _check_weights(self) -> SecondOrderParams:
@@ -99,7 +102,10 @@ class SecondOrderParams(BaseModel):
 
     @property
     def barrier_exponent(self) -> float:
-        """q = (2a + τ)/r1 of φ(s) = sec²(π|s|^q / (2δ^q)) (A1; 2.5 for both presets)."""
+        """q of φ(s) = sec²(π|s|^q / (2δ^q)): ``barrier_exponent_q`` if set, else (2a + τ)/r1 (A1; 2.5 for both
+        presets)."""
+        if self.barrier_exponent_q is not None:
+            return self.barrier_exponent_q
         return (2.0 * self.a + self.tau) / self.r1
 
 

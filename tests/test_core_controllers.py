@@ -30,7 +30,8 @@ PENDULUM_NAMES = ["u3", "u4", "u5", "u6", "u7", "u8"]
      ({"delta_rad": 2.0}, "delta_rad"), ({"r1": -1.0}, "r1"), ({"beta1": 0.0}, "beta1"),
      ({"eps_n": 0.0}, "eps_n"),
      ({"boundary_layer": -0.1}, "boundary_layer"), ({"theta_n_driver": "x"}, "theta_n_driver"),
-     ({"q2": -1.0}, "q2"), ({"no_such_gain": 1.0}, "no_such_gain")],
+     ({"q2": -1.0}, "q2"), ({"barrier_exponent_q": 0.0}, "barrier_exponent_q"),
+     ({"barrier_exponent_q": -2.0}, "barrier_exponent_q"), ({"no_such_gain": 1.0}, "no_such_gain")],
 )  # fmt: skip
 def test_bad_parameters_are_rejected_naming_the_parameter(overrides: dict[str, object], field: str) -> None:
     with pytest.raises(ValueError, match=field):
@@ -97,6 +98,16 @@ def test_barrier_gain_values(x1: float, phi: float) -> None:
     c = make_pendulum_controller("u3")
     c.step(x1, 0.0, 1e-4)
     assert c.internals.phi == pytest.approx(phi, abs=0.005)
+
+
+@pytest.mark.parametrize("overrides, q, phi", [({}, 2.5, 174.1), ({"barrier_exponent_q": 2.0}, 2.0, 269.1)])
+def test_barrier_exponent_override_sets_q_of_phi(overrides: dict[str, object], q: float, phi: float) -> None:
+    """Spec A1: q = (2a + τ)/r1 = 2.5 by default, q = 2a/r1 = 2 when chosen; φ(0.5) per spec §4.3."""
+    c = make_pendulum_controller("u7", overrides=overrides)
+    assert c.params.barrier_exponent == q
+    c.step(0.5, 0.8, 1e-4)
+    assert c.internals.phi == pytest.approx(phi, abs=0.05)
+    assert c.internals.phi == pytest.approx(1.0 / math.cos(0.5 * math.pi * (0.5 / 0.51) ** q) ** 2)
 
 
 def test_no_barrier_laws_are_the_literal_eq21_eq24() -> None:
@@ -283,14 +294,18 @@ def test_signal_functions() -> None:
     assert nonzero_indicator(0.0) == 0.0 and nonzero_indicator(-1e-300) == 1.0
 
 
-def test_sensitivity_runs_of_spec_a3_and_a4_are_reproduced() -> None:
-    """Spec A3 (θ_n driven by u) and A4 (ε_n = 1, so n̂ ≡ 1), from (0.5, 0.8): the spec's reference numbers."""
+def test_sensitivity_runs_of_spec_a1_a3_and_a4_are_reproduced() -> None:
+    """Spec A1 (φ exponent q = 2), A3 (θ_n driven by u) and A4 (ε_n = 1, so n̂ ≡ 1), from (0.5, 0.8): the spec's
+    reference numbers."""
     settings = SimulationSettings(duration_s=1.0)
 
     def run(name: str, **overrides: object) -> PendulumSummary:
         controller = make_pendulum_controller(name, overrides=overrides)
         return simulate_pendulum(controller, (0.5, 0.8), settings).summary
 
+    u7_q2 = run("u7", barrier_exponent_q=2.0)
+    assert u7_q2.max_abs_x1 == pytest.approx(0.50005, abs=1e-5) and not u7_q2.violated
+    assert u7_q2.peak_abs_u == pytest.approx(4226.0, abs=1.0)
     u7_by_u = run("u7", theta_n_driver="u")
     assert u7_by_u.peak_abs_u == pytest.approx(13.3e3, rel=0.01) and not u7_by_u.violated
     assert run("u8", theta_n_driver="u").max_abs_x1 == pytest.approx(0.5138, abs=5e-4)

@@ -141,6 +141,14 @@ def test_every_claim_comes_out_as_the_spec_expects(runs: Runs) -> None:
 
 
 def test_sensitivity_runs_behave_as_spec_section_6_reports(runs: Runs) -> None:
+    # A1: φ exponent q = 2a/r1 = 2 (a larger φ near δ): u7 still holds, with a higher peak force.
+    u7_q2 = _m(runs, pendulum_key("u7", BOUNDARY, "barrier_exponent_q=2"))
+    assert u7_q2["max_abs_x1_rad"] == pytest.approx(0.50005, abs=1e-5) and u7_q2["reached_delta"] is False
+    assert u7_q2["peak_abs_u_n"] == pytest.approx(4226.0, abs=1.0)
+    assert u7_q2["peak_abs_u_n"] > _m(runs, pendulum_key("u7", BOUNDARY))["peak_abs_u_n"]
+    # u8 has no φ: its A1 run is the paper's u8 run.
+    u8_q2 = _m(runs, pendulum_key("u8", BOUNDARY, "barrier_exponent_q=2"))
+    assert u8_q2 == _m(runs, pendulum_key("u8", BOUNDARY))
     # A3: θ̇_n driven by u pushes n̂ to the projection floor, the peak force past 10 kN; u7 still holds.
     u7_driver_u = runs[pendulum_key("u7", BOUNDARY, "theta_n_driver=u")]
     assert u7_driver_u["extras"]["min_n_hat"] == pytest.approx(0.1, abs=1e-3)

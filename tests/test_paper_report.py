@@ -67,6 +67,20 @@ def test_claims_table_in_report_agrees_with_results_json(quick_report: tuple[Pat
         )
 
 
+def test_sensitivity_table_lists_every_sensitivity_run(quick_report: tuple[Path, str]) -> None:
+    out, _ = quick_report
+    results = json.loads((out / "results.json").read_text())
+    expected = {
+        key for key, run in results["runs"].items() if run["experiment"]["figure_group"] == "sensitivity"
+    }
+    section = (out / "report.md").read_text().split("## Sensitivity", 1)[1].split("\n## ", 1)[0]
+    listed = {
+        line.strip("|").split(" | ")[0].strip() for line in section.splitlines() if line.startswith("| u")
+    }
+    assert listed == expected
+    assert "u7 x0=(0.5, 0.8) [barrier_exponent_q=2]" in expected  # spec §6 A1
+
+
 def test_figures_are_valid_png_images(quick_report: tuple[Path, str]) -> None:
     out, _ = quick_report
     pngs = sorted(out.glob("*.png"))

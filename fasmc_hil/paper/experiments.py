@@ -42,9 +42,15 @@ class Variant:
 # C2: u4 crosses δ from (0.5, 0.8) only once n̂(0) ≥ 1.0 (spec §5).
 THETA_N0_VARIANT = Variant("theta_n0=1.0", (("theta_n0", 1.0),))
 
-# Spec §6 sensitivity runs (A3, A4) of u7 and u8 from (0.5, 0.8): reported beside the claims, not judged.
+# Spec §6 sensitivity runs (A1, A3, A4) of u7 and u8 from (0.5, 0.8): reported beside the claims, not judged.
+# A1 changes only φ, which u8 does not have: its u8 row is the paper's u8 run again (a check that it is).
 SENSITIVITY_CONTROLLERS = ("u7", "u8")
 SENSITIVITY_VARIANTS: tuple[Variant, ...] = (
+    Variant(
+        "barrier_exponent_q=2",
+        (("barrier_exponent_q", 2.0),),
+        "A1 (q = 2a/r1 = 2): u7 still holds (0.50005), peak |u| 4226 N; u8 has no φ",
+    ),
     Variant(
         "theta_n_driver=u",
         (("theta_n_driver", "u"),),
