@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from fasmc_hil.config import EncoderConfig, RateEstimatorConfig
 from fasmc_hil.controllers import FirstOrderController, make_pendulum_controller
+from fasmc_hil.estimation import StateEstimator
 from fasmc_hil.params import FirstOrderParams
 from fasmc_hil.simulation import (
     FirstOrderSettings,
@@ -71,6 +73,34 @@ def test_rate_low_pass_smooths_the_differenced_rate() -> None:
     )
     roughness = [np.abs(np.diff(t.xi2[::10])).mean() for t in (raw, filtered)]
     assert roughness[1] < 0.5 * roughness[0]
+
+
+def test_filtered_measurement_model_is_the_live_loops_estimator() -> None:
+    """Offline HIL conditions must predict HIL runs: the simulator's quantised angle and low-passed rate equal
+    what fasmc_hil.estimation.StateEstimator (the run loop's) makes of the same encoder counts."""
+    counts, tau_s = 4096, 0.002
+    settings = SimulationSettings(
+        duration_s=0.5,
+        encoder_counts_per_rev=counts,
+        rate_filter_time_constant_s=tau_s,
+        force_limit_n=100.0,
+        **HIL_1KHZ,
+    )
+    trajectory = simulate_pendulum(make_pendulum_controller("u7"), (0.3, 0.5), settings)
+    estimator = StateEstimator(
+        EncoderConfig(pole_counts_per_rev=counts), RateEstimatorConfig(kind="filtered", time_constant_s=tau_s)
+    )
+    live_x1, live_x2 = [], []
+    for phi in trajectory.x1[::10]:
+        estimator.update(round(phi * counts / (2 * math.pi)), 0, 1e-3)
+        live_x1.append(estimator.x1_rad)
+        live_x2.append(estimator.x2_rad_s)
+    live_x1_arr, live_x2_arr = np.array(live_x1), np.array(live_x2)
+    np.testing.assert_allclose(trajectory.s[::10], live_x1_arr, rtol=0, atol=1e-12)
+    # u7: ξ2 = ⌊x̂2⌉² + 1.69 x̂1
+    xi2_live = np.abs(live_x2_arr) * live_x2_arr + 1.69 * live_x1_arr
+    np.testing.assert_allclose(trajectory.xi2[::10], xi2_live, rtol=1e-9, atol=1e-9)
+    assert np.ptp(live_x2_arr) > 0.1  # the rate really moves: the comparison is not of constants
 
 
 def test_one_period_measurement_delay() -> None:
