@@ -334,10 +334,15 @@ class RunRecorder:
 
     def _drain(self) -> None:
         self._drain_events()
+        # all that was handed over since the last wake, as one block: a writer that fell behind (at rates up to
+        # 100 Hz every row is a chunk of its own) pays its per-write costs (format, flush, metrics) once
+        batch: list[np.ndarray] = []
         while self.trace.ready:
             chunk, n = self.trace.ready.popleft()
-            self._write_rows(chunk[:n])
+            batch.append(chunk[:n].copy())
             self.trace.recycle(chunk)
+        if batch:
+            self._write_rows(np.concatenate(batch))
         self._drain_frames()
 
     def _drain_events(self) -> None:

@@ -190,6 +190,7 @@ def run_metrics(
     safety = loop.safety
     frames = loop.io.counters
     decoded = loop.drive.counters
+    metrics["t_s"] = loop.run_time_s
     metrics["loop"].update(
         achieved_rate_hz=loop.achieved_rate_hz(),
         cycles=loop.counters.cycles,

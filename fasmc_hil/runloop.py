@@ -177,6 +177,12 @@ class RunLoop:
         self.controller.step(measurement(self.config.x0[0], self.config.x0[1]), self.period_s)
         self.controller.reset()
 
+    @property
+    def run_time_s(self) -> float:
+        """Run time the loop has reached (0 until the drive is operational): the run's own clock, which the
+        trace's last stored row understates when the writer fell behind and rows were dropped."""
+        return self._t
+
     def achieved_rate_hz(self) -> float | None:
         """Cycles per second of wall time since the loop started (None before it started)."""
         if self._started_s is None:

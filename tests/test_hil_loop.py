@@ -31,8 +31,8 @@ from fasmc_hil.config import RunConfig
 from fasmc_hil.control.pendulum import make_pendulum_controller
 from fasmc_hil.controllers import PENDULUM_INTERNALS_NAMES
 from fasmc_hil.realtime import realtime_thread
-from fasmc_hil.recorder import RunRecorder
-from fasmc_hil.run import RunCallbacks, execute_run, make_run_loop
+from fasmc_hil.recorder import RunRecorder, TraceBuffer
+from fasmc_hil.run import RunCallbacks, execute_run, make_run_loop, run_metrics
 from fasmc_hil.runloop import RunLoop, trace_columns
 from hil_protocol.bus_config import BusConfig
 from hil_protocol.cia402.config import Cia402Config
@@ -405,6 +405,47 @@ def test_a_stalled_cycle_trips_stale_feedback_on_the_next_cycle_by_time(tmp_path
     assert first_fault_row(trace) == gap, "tripped on the first cycle after the stall"
     assert_force_zero_from(trace, gap)
     assert loop.clock.skipped_periods >= 900, "the grid was kept: the missed deadlines were skipped"
+
+
+class StallingWriterRecorder(RunRecorder):
+    """A recorder whose writer thread is held up once, for ``stall_s``, when it is first handed a row from
+    ``stall_from_s`` of run time on (a disk that stalls, or a writer starved of CPU); the loop thread goes on."""
+
+    def __init__(self, *args: Any, stall_from_s: float, stall_s: float, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.stall_from_s: float | None = stall_from_s
+        self.stall_s = stall_s
+
+    def _write_rows(self, rows: np.ndarray) -> None:
+        if self.stall_from_s is not None and rows[-1, 0] >= self.stall_from_s:
+            self.stall_from_s = None
+            time.sleep(self.stall_s)
+        super()._write_rows(rows)
+
+
+def test_a_writer_that_falls_behind_drops_counted_rows_and_the_run_time_is_still_the_loops(tmp_path: Path) -> None:
+    """The writer stalls near the end of the run with 0.2 s of trace memory: the loop never waits for it, the rows
+    it cannot store are dropped and counted, and metrics.json's ``t_s`` is the run time the loop reached (the run
+    completed its duration), not that of the last row the writer got to store (found under load in the vcan VM:
+    a completed 5 s run reported t_s = 5.0 - 5e-12 after 5 dropped rows)."""
+    cfg = config(x0=(0.3, 0.5), duration_s=1.5)
+    with emulator_on_bus(cfg), can.Bus(interface="virtual", channel=cfg.bus.channel) as bus:
+        recorder = StallingWriterRecorder(
+            tmp_path / "run", cfg, trace_columns(PENDULUM_INTERNALS_NAMES), stall_from_s=1.0, stall_s=2.0
+        )
+        recorder.trace = TraceBuffer(len(recorder.columns), rows_per_chunk=11, n_chunks=20)  # 0.2 s at 1 kHz
+        recorder.start()
+        loop = make_run_loop(bus, cfg, make_pendulum_controller("u7"), recorder, threading.Event())
+        try:
+            result = loop.run()
+        finally:
+            recorder.close(plots=False)
+    metrics = run_metrics(cfg, recorder, loop, result.outcome, result.reason)
+    assert result.outcome == "completed", result.reason
+    assert metrics["trace"]["rows_dropped"] > 0, "the writer's stall outlasted the trace memory"
+    stored_until_s = read_trace(tmp_path / "run")["t_s"][-1]
+    assert stored_until_s < cfg.duration_s, "the dropped rows are the run's last ones"
+    assert metrics["t_s"] == loop.run_time_s >= cfg.duration_s
 
 
 def test_a_receive_queue_that_never_empties_bounds_each_cycle_and_cannot_end_completed_on_stale_data(
