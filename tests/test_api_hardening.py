@@ -47,6 +47,17 @@ LATE_FAILURES = [
     (b'{"duration_s": true}', "duration_s", "float_type"),
     (b'{"rate_hz": true}', "rate_hz", "float_type"),
     (b'{"bus": {"interface": "nosuchbus"}}', "bus.interface", "value_error"),
+    (b'{"controller": {"name": "u7", "overrides": {"beta2": NaN}}}', "controller.overrides.beta2", "less_than_equal"),
+    (
+        b'{"controller": {"name": "u7", "overrides": {"beta2": Infinity}}}',
+        "controller.overrides.beta2",
+        "less_than_equal",
+    ),
+    (
+        b'{"controller": {"name": "u7", "overrides": {"nonsense": 1}}}',
+        "controller.overrides.nonsense",
+        "extra_forbidden",
+    ),
 ]
 
 

@@ -53,6 +53,7 @@ def wait_for_rows(trace: Path, rows: int, timeout_s: float = 60.0) -> None:
         (["--rate", "0"], "rate_hz"),
         (["--controller", "u9"], "controller.name"),
         (["--x0", "0.6", "0.0"], "x0[0] = 0.6 must lie inside the constraint"),
+        (["--x0", "nan", "0.5"], "x0.0: Input should be a finite number"),
         (["--no-emulator"], "attach) needs a real bus"),
         (["--set", "safety.bogus=1"], "safety.bogus"),
         (["--override", "nonsense"], "--override expects NAME=VALUE"),
