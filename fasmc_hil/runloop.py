@@ -209,9 +209,8 @@ class RunLoop:
         may_enable = self._may_enable
         heartbeat_every = max(1, round(cfg.loop.heartbeat_period_s / self.period_s))
         bringup = Bringup(cfg.loop.live_feedback_frames, cfg.loop.feedback_timeout_s)
-        start = clock()
-        self._started_s = start
-        deadlines.start(start)
+        self._started_s = clock()
+        start = deadlines.start()  # on the loop's time base: wall time, or plant time from 0 in lockstep
         t0: float | None = None  # deadline of the first operational cycle: run time zero
         ending: LoopResult | None = None
         fault_seen_t: float | None = None

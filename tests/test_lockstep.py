@@ -56,7 +56,10 @@ def read_trace(run_dir: Path) -> dict[str, np.ndarray]:
     return {name: np.array([float(row[name]) for row in rows]) for name in rows[0]}
 
 
-def test_a_lockstep_run_is_the_hil_conditions_simulation_sample_for_sample(tmp_path: Path) -> None:
+@pytest.mark.parametrize("uptime_s", [None, 2.0**20], ids=["this-machine", "up-12-days"])
+def test_a_lockstep_run_is_the_hil_conditions_simulation_sample_for_sample(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, uptime_s: float | None
+) -> None:
     """4 s of plant time through the whole stack (codec, safety layer, estimator, recorder, emulated drive and
     plant) against ``simulate_pendulum`` under the matching SimulationSettings.
 
@@ -80,7 +83,14 @@ def test_a_lockstep_run_is_the_hil_conditions_simulation_sample_for_sample(tmp_p
     So the encoder counts are equal sample for sample, exactly; the angles, forces and controller internals agree
     to the trace's 9 significant digits (trace.csv is written with %.9g; underneath, counts·2π/4096 against
     rint(x/step)·step and the rate over stamp differences against over T differ in the last bits only).
+
+    ``up-12-days``: ``time.perf_counter`` (CLOCK_MONOTONIC, about the machine's uptime) reads 2^20 s more, as on a
+    machine up 12 days. Run time is plant time, not a wall epoch plus the stamp: once a machine was up 2^15 s
+    (9.1 h) the epoch's rounding unit (7.3e-12 s) showed in the trace's t_s, and this test failed there.
     """
+    if uptime_s is not None:
+        monotonic = time.perf_counter
+        monkeypatch.setattr(time, "perf_counter", lambda: monotonic() + uptime_s)
     duration_s = 4.0  # longer than the recorder's 3.2 s of trace memory: it must keep up (no row dropped)
     config = lockstep_config(duration_s=duration_s)
     metrics = execute_run(config, tmp_path)
@@ -282,16 +292,16 @@ def test_the_plant_time_clock_follows_the_samples_and_falls_back_to_wall_time_wh
         return fresh
 
     clock = PlantTimeClock(1e-3, 2.0, await_sample, lambda: current[0], wall=lambda: float(next(wall)))
-    clock.start(10.0)
+    assert clock.start() == 0.0, "plant time from 0, whatever the wall clock reads"
     times = []
     errors = []
     for _ in range(5):
         times.append(clock.wait())
         errors.append(times[-1] - clock.deadline_s)
         clock.finish(0.0)
-    assert times[:3] == pytest.approx([10.001, 10.002, 10.004])  # the first sample on the first deadline
+    assert times[:3] == [0.001, 0.002, 0.004]  # the first sample on the first deadline, the stamps exactly
     assert errors[:3] == pytest.approx([0.0, 0.0, 0.001])  # a lost sample shows as one period of error
-    assert times[3] == pytest.approx(10.004 + 0.5) and times[4] == pytest.approx(10.004 + 1.0)  # wall time waited
+    assert times[3] == pytest.approx(0.004 + 0.5) and times[4] == pytest.approx(0.004 + 1.0)  # wall time waited
     assert timeouts == [2.0, 2.0, 2.0, 2.0, 1e-3], "after a timeout: one period at a time"
     assert clock.overruns == 0 and clock.skipped_periods == 0
 

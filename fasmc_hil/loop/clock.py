@@ -4,8 +4,9 @@
 tens of µs), then busy-waits to it. ``finish`` moves to the next deadline with hil_protocol.cycle's policy, shared
 with the plant emulator: a cycle that ended after the next deadline is an overrun and the missed deadlines are
 skipped (the grid is kept, no burst of catch-up cycles). ``PlantTimeClock`` (lockstep): a cycle per feedback
-sample, the loop's time is plant time, with a wall-clock backstop for a dead peer. Both offer ``start``, ``wait``,
-``finish``, ``deadline_s``, ``woke_wall_s``, ``overruns`` and ``skipped_periods`` to the run loop.
+sample, the loop's time is plant time from 0, with a wall-clock backstop for a dead peer. Both offer ``start``
+(returns the start on the loop's time base), ``wait``, ``finish``, ``deadline_s``, ``woke_wall_s``, ``overruns``
+and ``skipped_periods`` to the run loop.
 """
 
 from __future__ import annotations
@@ -37,9 +38,11 @@ class DeadlineClock:
         self.overruns = 0
         self.skipped_periods = 0
 
-    def start(self, now_s: float) -> None:
-        """The first deadline is one period after ``now_s``."""
+    def start(self) -> float:
+        """Start now: the first deadline is one period on. Returns the start on this clock (the loop's time base)."""
+        now_s = self.clock()
         self.deadline_s = now_s + self.period_s
+        return now_s
 
     def wait(self) -> float:
         """Block until the current deadline; returns the time woken (its lateness is the period error)."""
@@ -71,10 +74,11 @@ class PlantTimeClock:
 
     ``await_sample(timeout_s)`` blocks until a fresh sample was received (True) or ``timeout_s`` of wall time has
     passed (False); ``sample_stamp()`` is that sample's stamp on the drive's time base (native: k · period). The
-    loop's time is the stamp plus a fixed offset that puts the first sample on the first deadline, so run time is
-    plant time and ``wait() - deadline_s`` (the period error) is 0 unless samples were lost. No sample for
-    ``backstop_s`` of wall time: the peer counts as dead, the loop's time runs on by the wall time waited (so
-    liveness trips and a fault tail ends), and until the next sample the cycles wait one period of wall time each.
+    loop's time starts at 0 and is the stamp plus a fixed offset that puts the first sample on the first deadline,
+    so run time is plant time and ``wait() - deadline_s`` (the period error) is 0 unless samples were lost. No
+    sample for ``backstop_s`` of wall time: the peer counts as dead, the loop's time runs on by the wall time waited
+    (so liveness trips and a fault tail ends), and until the next sample the cycles wait one period of wall time
+    each.
     There are no deadlines to miss: ``overruns`` and ``skipped_periods`` stay 0. ``woke_wall_s`` is the wall time
     (``time.perf_counter``) the cycle started, for its compute time.
 
@@ -114,10 +118,13 @@ class PlantTimeClock:
         self.skipped_periods = 0
         self._offset_s: float | None = None  # loop time = stamp + offset (None: no sample yet)
 
-    def start(self, now_s: float) -> None:
-        """The loop's time starts at ``now_s``; the first sample is expected one period later."""
-        self.time_s = now_s
-        self.deadline_s = now_s + self.period_s
+    def start(self) -> float:
+        """The loop's time starts at 0 (plant time, not a wall epoch: an epoch of 2^15 s, a machine up 9 h, has a
+        rounding unit of 7.3e-12 s that would show in every cycle's time); the first sample is expected one period
+        later. Returns 0.0, the start on the loop's time base."""
+        self.time_s = 0.0
+        self.deadline_s = self.period_s
+        return 0.0
 
     def wait(self) -> float:
         """Block until the next sample (or the timeout); returns the cycle's time on the loop's (plant) time base."""
