@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import multiprocessing
+import multiprocessing.context
+import multiprocessing.process
 import threading
 import uuid
 from collections.abc import Iterator
@@ -169,6 +172,42 @@ def test_a_stop_sent_while_the_run_is_queued_is_honoured(client: TestClient) -> 
         if len(caught) == 3:
             break
     assert caught, "never saw a run in state queued or starting"
+
+
+def test_a_stop_sent_while_the_worker_is_still_being_spawned_is_honoured(
+    client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Finding 5 without the race: the real worker's spawn is held (as a loaded machine holds it) until a stop
+    was sent to the run that the listing shows `queued`; the run must then end `stopped`, long before its 60 s.
+    (Before the fix the stop found no active run, got its 202 and was lost: the run ran its 60 s.)"""
+    spawn_held = threading.Event()
+    release_spawn = threading.Event()
+    real_start = multiprocessing.context.SpawnProcess.start
+
+    def held_start(process: multiprocessing.process.BaseProcess) -> None:
+        spawn_held.set()
+        assert release_spawn.wait(30.0), "the test never released the spawn"
+        real_start(process)
+
+    monkeypatch.setattr(multiprocessing.context.SpawnProcess, "start", held_start)
+    channel = _channel()
+    started: list = []
+    poster = threading.Thread(
+        target=lambda: started.append(client.post("/runs", json=run_config(channel, duration_s=60.0)))
+    )
+    poster.start()
+    try:
+        assert spawn_held.wait(30.0), "the worker was never spawned"
+        (queued,) = client.get("/runs", params={"state": "queued"}).json()["items"]
+        assert queued["bus"].endswith(channel)
+        stop = client.post(f"/runs/{queued['id']}/stop")
+        assert stop.status_code == 202, stop.text
+    finally:
+        release_spawn.set()
+        poster.join(30.0)
+    assert started and started[0].status_code == 201, started
+    final = wait_for_state(client, queued["id"], FINAL_STATES, timeout_s=40.0)
+    assert final["state"] == "stopped", final
 
 
 def before_running(started: list, client: TestClient) -> bool:
