@@ -5,9 +5,11 @@ until the drive is first enabled) is shared by every emulated drive profile; the
 (plant_emulator/profiles/native.py for the project's DBC protocol). This shell owns the bus and the timing.
 
 Timing: one loop waits on the bus until the next tick (1 / rate_hz, absolute deadlines on the monotonic clock),
-handing every frame to the profile as it arrives. Each tick the profile integrates up to now, checks its watchdog
-and publishes feedback; status goes out every ``status_period_s``. Missed ticks follow hil_protocol.cycle's
-policy, the run loop's too: the grid is kept and the missed ticks are skipped (no burst of stale frames).
+handing every frame to the profile as it arrives; each pass reads all frames waiting (up to
+``RECEIVE_BATCH_MAX_FRAMES``), so a loop held up does not fall behind the bus. Each tick the profile integrates up
+to now, checks its watchdog and publishes feedback; status goes out every ``status_period_s``. Missed ticks follow
+hil_protocol.cycle's policy, the run loop's too: the grid is kept and the missed ticks are skipped (no burst of
+stale frames).
 
 Lockstep (``settings.lockstep``, as PX4 SITL with its simulator): no wall-clock ticks. The emulator publishes the
 feedback of emulator time k·T, waits for a command, and each accepted command (``lockstep_exchange``, a function of
@@ -45,6 +47,11 @@ from plant_emulator.plant import Plant
 from plant_emulator.profiles import EMULATED_PROFILES
 
 logger = logging.getLogger("plant_emulator")
+
+#: real time: frames handed to the profile in one pass of the loop at most. A pass reads every frame that arrived
+#: (reading one per pass, a loop slowed below the bus's frame rate fell seconds behind it: stale commands applied,
+#: the watchdog judged late), and the bound keeps a flood of frames from starving the ticks.
+RECEIVE_BATCH_MAX_FRAMES = 256
 
 #: lockstep: repeat the latest sample after this much wall time without a command (a controller not yet listening).
 #: Long against an exchange even in the slow vcan VM (tens of ms there): a repeat is extra work for the controller.
@@ -158,8 +165,11 @@ class PlantEmulator:
         while not stop.is_set():
             msg = self._receive(max(0.0, next_tick_s - time.monotonic()))
             now_s = time.monotonic()
-            if msg is not None:
+            handled = 0
+            while msg is not None:  # every frame that arrived: a pass never leaves a backlog for the next
                 profile.handle(msg, now_s)
+                handled += 1
+                msg = self._receive(0.0) if handled < RECEIVE_BATCH_MAX_FRAMES else None
             if now_s >= next_tick_s:
                 profile.tick(now_s)
                 if now_s - next_tick_s > self.counters.max_tick_lateness_s:
