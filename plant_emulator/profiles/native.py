@@ -56,6 +56,9 @@ class NativeDriveTwin:
         self._codec = Codec(settings.bus.node_id, settings.bus.native_base_id, session_nonce=self.session_nonce)
         self._limits = DriveLimits(settings.emulator.drive_force_limit_n, settings.emulator.drive_watchdog_timeout_s)
         self._faults = settings.emulator.faults
+        # load the encoders' compiled kernel now: on its first call in the first tick it held the loop ~0.3 s
+        # (seconds under load) just after serving began (tests/test_emulator_warm_start.py)
+        pole_rad_to_counts(0.0, settings.encoder)
         self._pole_count_range = self._codec.signal_range(EncoderFeedback, "pole_counts")
         self._cart_count_range = self._codec.signal_range(EncoderFeedback, "cart_counts")
         latency_slots = math.ceil(self._faults.extra_latency_s * settings.rate_hz) + 2
