@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import uuid
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -116,16 +117,47 @@ def bus_config(**values: object) -> RunConfig:
     )
 
 
-def test_the_default_main_job_over_the_embedded_bus_keeps_pole_and_cart_in(tmp_path: Path) -> None:
-    """The default run (cart loop around u7 from (0.2, 0) on ±0.4 m) over the virtual bus with the real emulator.
-    15 s, not 60: the catch and the return to the middle happen in the first 10 s (simulated above for 60 s)."""
-    metrics = execute_run(bus_config(duration_s=15.0), tmp_path / "run")
-    assert metrics["outcome"] == "completed", metrics["reason"]
-    trace = np.genfromtxt(tmp_path / "run" / "trace.csv", delimiter=",", names=True)
+def assert_pole_and_cart_kept_in(run_dir: Path, metrics: dict[str, Any]) -> None:
+    """The default job's claim: pole inside δ, cart inside 0.35 m and back within 2 cm of the middle after 10 s."""
+    trace = np.genfromtxt(run_dir / "trace.csv", delimiter=",", names=True)
     assert np.max(np.abs(trace["x1_rad"])) < CONSTRAINT_DELTA_RAD
     assert np.max(np.abs(trace["cart_x_m"])) < 0.35
     assert np.max(np.abs(trace["cart_x_m"][trace["t_s"] >= 10.0])) < 0.02
     assert metrics["emulator"]["counters"]["end_stop_hits"] == 0
+
+
+def test_the_default_main_job_over_the_embedded_bus_keeps_pole_and_cart_in(tmp_path: Path) -> None:
+    """The default run (cart loop around u7 from (0.2, 0) on ±0.4 m) over the virtual bus with the real emulator,
+    in lockstep (plant time: the trajectory does not depend on how fast the machine is). 15 s, not 60: the catch
+    and the return to the middle happen in the first 10 s (simulated above for 60 s)."""
+    metrics = execute_run(bus_config(duration_s=15.0, loop={"lockstep": True}), tmp_path / "run")
+    assert metrics["outcome"] == "completed", metrics["reason"]
+    assert metrics["emulator"]["counters"]["lockstep_backstops"] == 0
+    assert_pole_and_cart_kept_in(tmp_path / "run", metrics)
+
+
+STALL_THE_RUN_MAY_FAULT_ON_S = 0.05
+"""A stall of the emulated drive's loop (its worst tick lateness) beyond which a real-time run may end faulted.
+Measured for this test's run: idle 5.6–7.8 ms (2 runs); under two CPU hogs and the rest of the suite 7–28 ms in 4
+passing runs, and once 566 ms, where the plant ran 0.57 s on a held force and the cart velocity limit tripped."""
+
+
+def test_the_default_main_job_in_real_time_keeps_the_track_whatever_the_machine_allows(tmp_path: Path) -> None:
+    """The same run on the wall clock. If the host held the drive's loop no longer than the bound above, it
+    completes with the lockstep run's claim; if it held it longer, the plant ran on a stale force and the run may
+    end faulted, but only by the safety layer: a cart soft limit, the cart braked short of the stops, force 0."""
+    metrics = execute_run(bus_config(duration_s=15.0), tmp_path / "run")
+    stall_s = metrics["emulator"]["counters"]["max_tick_lateness_s"]
+    if metrics["outcome"] == "completed" or stall_s <= STALL_THE_RUN_MAY_FAULT_ON_S:
+        assert metrics["outcome"] == "completed", f"{metrics['reason']} (worst drive tick lateness {stall_s:.3f} s)"
+        assert_pole_and_cart_kept_in(tmp_path / "run", metrics)
+        return
+    assert metrics["outcome"] == "faulted" and metrics["safety"]["fault"] == "SOFT_LIMIT", metrics["reason"]
+    assert metrics["emulator"]["counters"]["end_stop_hits"] == 0
+    trace = np.genfromtxt(tmp_path / "run" / "trace.csv", delimiter=",", names=True)
+    assert np.max(np.abs(trace["cart_x_m"])) < 0.4
+    latched = trace["safety_state"] == float(NodeState.FAULT)
+    assert latched.any() and np.all(trace["force_applied_n"][latched] == 0.0)
 
 
 @njit(KERNEL_SIGNATURE, cache=True)
