@@ -138,8 +138,9 @@ def test_the_default_main_job_over_the_embedded_bus_keeps_pole_and_cart_in(tmp_p
 
 STALL_THE_RUN_MAY_FAULT_ON_S = 0.05
 """A stall of the emulated drive's loop (its worst tick lateness) beyond which a real-time run may end faulted.
-Measured for this test's run: idle 5.6–7.8 ms (2 runs); under two CPU hogs and the rest of the suite 7–28 ms in 4
-passing runs, and once 566 ms, where the plant ran 0.57 s on a held force and the cart velocity limit tripped."""
+Measured for this test's run: idle 5.6–7.8 ms (2 runs); under two CPU hogs 14–38 ms (10 runs, all completed); under
+two hogs and the rest of the suite 7–28 ms in 4 passing runs, and once 566 ms, where the plant ran 0.57 s on a held
+force and the cart velocity limit tripped."""
 
 
 def test_the_default_main_job_in_real_time_keeps_the_track_whatever_the_machine_allows(tmp_path: Path) -> None:
