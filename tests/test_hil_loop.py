@@ -504,7 +504,10 @@ def test_an_unarmed_attach_only_ever_sends_disabled_zero_force_frames(tmp_path: 
 
 
 def test_an_armed_attach_clears_a_latched_drive_fault_before_enabling(tmp_path: Path) -> None:
-    cfg = attach_config(x0=(0.3, 0.5), duration_s=1.0, armed=True)
+    # On plant time (lockstep): the claim is about the frames of bring-up, not timing, and in real time the outcome
+    # hung on the host keeping 1 kHz (under two CPU hogs one run saw a 21.7 ms feedback gap after enabling and
+    # tripped STALE_FEEDBACK, as it should, instead of completing).
+    cfg = attach_config(x0=(0.3, 0.5), duration_s=1.0, armed=True, loop={"lockstep": True})
     codec = Codec(cfg.bus.node_id)
     with emulator_on_bus(cfg) as emulator, can.Bus(interface="virtual", channel=cfg.bus.channel) as operator:
         operator.send(codec.encode(QuickStop(QuickStopSource.OPERATOR)))
